@@ -106,6 +106,10 @@ def _add_run_parser(sub: argparse._SubParsersAction) -> None:
                         "400, 800, 1600, 800, 400 pcu/lane/h, 60 s each; paper: 600 s each)")
     p.add_argument("--seed", type=int, metavar="N", help="run seed: demand, SUMO, channel "
                    "(default 1)")
+    p.add_argument("--fleet", choices=("cav", "human"),
+                   help="driver model of every vehicle: cav, automated (default); human, "
+                        "SUMO's human driver (imperfection 0.5, speed spread 0.1, 1 s "
+                        "reaction time); explicit demand.car/demand.ev values win")
     p.add_argument("--layout", choices=("inproc", "procs"),
                    help="inproc: driver and agent hosts in one process, frames still over "
                         "Zenoh (default); procs: ITC and vehicle hosts as separate processes "
@@ -221,7 +225,8 @@ def build_parser() -> argparse.ArgumentParser:
 def _overrides(args: argparse.Namespace) -> list[str]:
     sets = list(args.sets)
     for key, value in (("controller", args.controller), ("profile", args.profile),
-                       ("seed", args.seed), ("layout", args.layout),
+                       ("seed", args.seed), ("fleet", args.fleet),
+                       ("layout", args.layout),
                        ("channel.loss", args.loss), ("channel.latency_ms", args.latency_ms)):
         if value is not None:
             sets.append(f"{key}={json.dumps(value)}")

@@ -58,10 +58,23 @@ class SumoConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_field
             )
 
 
+# The driver model of every vehicle type (demand.car and demand.ev) that the fleet
+# implies, unless a field is set explicitly. "cav": automated driving, the defaults of
+# sim.demand.VehicleTypeConfig (no imperfection, a decision every step, one speed).
+# "human": SUMO's defaults for a human driver: Krauss dawdling sigma 0.5, speed factors
+# spread by 0.1 around the limit, and a decision once per second (a 1 s reaction time,
+# within the 0.7-1.5 s of perception-reaction studies).
+FLEETS: dict[str, dict[str, float]] = {
+    "cav": {},
+    "human": {"sigma": 0.5, "speed_dev": 0.1, "action_step_s": 1.0},
+}
+
+
 class RunConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     controller: str = "fixed"
     profile: str = "short"
     seed: int = 1
+    fleet: Literal["cav", "human"] = "cav"  # the driver model; see FLEETS
     layout: Literal["inproc", "procs"] = "inproc"
     step_s: float = 0.1  # simulation step; beacons at 10 Hz need <= 0.1 s
     # After the profile ends the run goes on until the network is empty, at most this long.
@@ -185,9 +198,29 @@ def load_file(path: Path) -> dict[str, Any]:
         raise ConfigError(f"config file {path} is not valid TOML: {exc}") from None
 
 
+def apply_fleet(data: dict[str, Any]) -> dict[str, Any]:
+    """A copy of `data` with the fleet's driver model filled into every vehicle type
+    where the field is not set explicitly."""
+    fleet = data.get("fleet", "cav")
+    preset = FLEETS.get(fleet) if isinstance(fleet, str) else None
+    if not preset:
+        return data  # "cav", or a bad value that validation reports
+    out = dict(data)
+    demand = out.get("demand", {})
+    if not isinstance(demand, dict):
+        return data
+    demand = out["demand"] = dict(demand)
+    defaults = msgspec.to_builtins(DemandConfig())  # each type's own defaults (the EV's differ)
+    for type_key in ("car", "ev"):
+        vtype = demand.get(type_key, {})
+        if isinstance(vtype, dict):
+            demand[type_key] = {**defaults[type_key], **preset, **vtype}
+    return out
+
+
 def build_config(data: dict[str, Any]) -> RunConfig:
     try:
-        return msgspec.convert(data, RunConfig)
+        return msgspec.convert(apply_fleet(data), RunConfig)
     except msgspec.ValidationError as exc:
         raise ConfigError(_one_line(exc)) from None
 

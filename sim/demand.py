@@ -41,6 +41,12 @@ class VehicleTypeConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknow
     speed_factor: float = 1.0  # multiplier on the lane limit; 1 = drive exactly at the limit
     tau_s: float = 1.0  # s, desired time headway (SUMO's default)
     sigma: float = 0.0  # driver imperfection: none for an autonomous vehicle
+    # Spread of the vehicles' speed factors (SUMO speedDev): 0, every vehicle of the type
+    # drives the same speed; SUMO draws each vehicle's factor from its seeded generator.
+    speed_dev: float = 0.0
+    # How often a driver decides (SUMO actionStepLength; a reaction time): 0 = every
+    # simulation step, as an automated vehicle does. A multiple of the step when set.
+    action_step_s: float = 0.0
     pcu: float = 1.0  # passenger-car units of one vehicle
 
     def __post_init__(self) -> None:
@@ -57,6 +63,10 @@ class VehicleTypeConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknow
             )
         if not 0 <= self.sigma <= 1:
             raise ValueError(f"sigma must be in [0, 1], got {self.sigma}")
+        if not 0 <= self.speed_dev <= 1:
+            raise ValueError(f"speed_dev must be in [0, 1], got {self.speed_dev}")
+        if not 0 <= self.action_step_s <= 10:
+            raise ValueError(f"action_step_s must be in [0, 10], got {self.action_step_s}")
 
 
 def _require_positive(name: str, value: float) -> None:
@@ -210,15 +220,16 @@ def _draw_arrivals(
 
 
 def _vtype_xml(type_id: str, vclass: str, vt: VehicleTypeConfig) -> str:
-    # speedDev 0: every vehicle of the type drives the same, deterministic speed.
+    # speedDev 0 (the default): every vehicle of the type drives the same speed.
     # No bluelight device for the EV: its priority must come from the controllers.
+    action = f' actionStepLength="{vt.action_step_s:g}"' if vt.action_step_s > 0 else ""
     return (
         f'    <vType id="{type_id}" vClass="{vclass}" guiShape="{vclass}" '
         f'carFollowModel="Krauss" length="{vt.length_m:g}" minGap="{vt.min_gap_m:g}" '
         f'accel="{vt.accel_mps2:g}" decel="{vt.decel_mps2:g}" '
         f'emergencyDecel="{vt.emergency_decel_mps2:g}" maxSpeed="{vt.max_speed_mps:g}" '
-        f'speedFactor="{vt.speed_factor:g}" speedDev="0" tau="{vt.tau_s:g}" '
-        f'sigma="{vt.sigma:g}"/>'
+        f'speedFactor="{vt.speed_factor:g}" speedDev="{vt.speed_dev:g}" tau="{vt.tau_s:g}" '
+        f'sigma="{vt.sigma:g}"{action}/>'
     )
 
 

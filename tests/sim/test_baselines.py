@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import xml.etree.ElementTree as ET
 from collections.abc import Callable
 
 import pytest
@@ -31,3 +32,17 @@ def test_etlsa_ev_waits_less_than_fixed(smoke_run: Callable[..., CliRun]) -> Non
     assert fixed.summary["mean_wait_s_ev"] is not None  # the seed has EVs
     assert etlsa.summary["collisions"] == 0
     assert etlsa.summary["mean_wait_s_ev"] < fixed.summary["mean_wait_s_ev"]
+
+
+def test_human_fleet_drives_sumos_human_driver(reference: CliRun,
+                                               smoke_run: Callable[..., CliRun]) -> None:
+    human = smoke_run("--seed", "1", "--fleet", "human")
+    types = {t.get("id"): t for t in
+             ET.parse(human.run_dir / "demand.rou.xml").getroot().iter("vType")}
+    for vtype in types.values():  # cars and EVs alike
+        assert (vtype.get("sigma"), vtype.get("speedDev"), vtype.get("actionStepLength")) == (
+            "0.5", "0.1", "1")
+    assert human.summary["collisions"] == 0 and human.summary["departed"] > 0
+    # The same demand, driven differently.
+    assert human.summary["departed"] == reference.summary["departed"]
+    assert human.summary["mean_wait_s_nonev"] != reference.summary["mean_wait_s_nonev"]

@@ -1,0 +1,43 @@
+"""Resolving a run's configuration: the fleet's driver model and what overrides it."""
+
+from __future__ import annotations
+
+import pytest
+
+from sim.config import ConfigError, resolve_config
+from sim.demand import VehicleTypeConfig
+
+
+def test_cav_fleet_is_the_automated_default() -> None:
+    cfg = resolve_config()
+    assert cfg.fleet == "cav"
+    assert cfg.demand.car == VehicleTypeConfig()
+    assert (cfg.demand.ev.sigma, cfg.demand.ev.action_step_s) == (0.0, 0.0)
+
+
+def test_human_fleet_sets_every_vehicle_type() -> None:
+    cfg = resolve_config(sets=['fleet="human"'])
+    for vtype in (cfg.demand.car, cfg.demand.ev):
+        assert (vtype.sigma, vtype.speed_dev, vtype.action_step_s) == (0.5, 0.1, 1.0)
+    assert cfg.demand.ev.max_speed_mps > cfg.demand.car.max_speed_mps  # the rest stays
+
+
+def test_explicit_vehicle_fields_win_over_the_fleet() -> None:
+    cfg = resolve_config(sets=["demand.car.sigma=0.2", "fleet=human"])
+    assert cfg.demand.car.sigma == 0.2 and cfg.demand.car.action_step_s == 1.0
+    assert cfg.demand.ev.sigma == 0.5
+
+
+def test_fleet_changes_the_run_name() -> None:
+    assert resolve_config(sets=["fleet=human"]).run_name() != resolve_config().run_name()
+
+
+@pytest.mark.parametrize(("sets", "message"), [
+    (["fleet=robots"], "fleet"),
+    (["fleet=human", "demand.car.action_step_s=-1"], "action_step_s must be in"),
+    (["demand.ev.speed_dev=2"], "speed_dev must be in"),
+])
+def test_bad_fleet_values_are_one_line_errors(sets: list[str], message: str) -> None:
+    with pytest.raises(ConfigError, match=message) as info:
+        resolve_config(sets=sets)
+    assert "\n" not in str(info.value)
