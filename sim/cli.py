@@ -162,6 +162,14 @@ name>.log. Run again, a sweep skips the runs that are done (summary.json present
 run that fails is retried once and does not stop the others. The results of all
 finished runs go to <out>/results.parquet and results.csv, one row per run and
 volume segment with the run's config as columns. Exit status 1 if any run failed.
+
+backends: `local` (default) starts the run processes on this machine. `ray` makes
+each run a Ray task that starts the same process (pip install 'vtl[cluster]'): on a
+local Ray instance of --workers CPUs, shut down at the end, or with --ray-address on
+a running cluster, e.g. --ray-address auto, HEAD:6379 or ray://HEAD:10001. On a
+cluster every node needs vtl and must see <out> at the same path (a shared
+filesystem): the runs write there and this process reads their summaries. Ctrl-C
+cancels the tasks and ends their runs.
 See docs/experiments.md.
 """
 
@@ -183,9 +191,16 @@ def _add_sweep_parser(sub: argparse._SubParsersAction) -> None:
                        epilog=SWEEP_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("file", type=Path, metavar="FILE.toml", help="the sweep file")
     p.add_argument("--workers", type=_positive_int, metavar="N",
-                   help="runs at the same time (default: the machine's cores)")
+                   help="runs at the same time (default: the machine's cores; with "
+                        "--ray-address, the cluster's CPUs)")
     p.add_argument("--out", type=Path, metavar="DIR",
                    help="directory of the sweep's runs and results (default runs/<name>/)")
+    p.add_argument("--backend", default="local", metavar="NAME",
+                   help="where the runs are made: local (default: processes of this "
+                        "machine) or ray (Ray tasks; see below)")
+    p.add_argument("--ray-address", metavar="ADDR",
+                   help="with --backend ray: the cluster to join (default: start a local "
+                        "Ray instance)")
     p.add_argument("--list", action="store_true",
                    help="print the runs (done or to do) and exit without running")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress")
@@ -262,8 +277,16 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
-    from sim.sweep import ProgressDisplay, finished_summary, load_sweep, plan, run_sweep
+    from sim.sweep import (
+        ProgressDisplay,
+        finished_summary,
+        load_sweep,
+        plan,
+        run_sweep,
+        select_backend,
+    )
 
+    select_backend(args.backend, args.ray_address)  # a wrong name or no Ray: one line
     spec = load_sweep(args.file)
     runs = plan(spec)  # every combination is checked before anything runs
     out = args.out if args.out is not None else Path("runs") / spec.name
@@ -274,7 +297,8 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         return 0
     display = None if args.quiet else ProgressDisplay(spec.name)
     try:
-        result = run_sweep(spec, out, args.workers, display)
+        result = run_sweep(spec, out, args.workers, display, backend=args.backend,
+                           ray_address=args.ray_address)
     finally:
         if display is not None:
             display.close()

@@ -8,10 +8,15 @@ on stdin): a crash or a kill is a failed process, reported with its log, retried
 once, and never stops the other runs. A run whose summary.json is present and
 names it is done and skipped. The summaries are collected into results.parquet
 and results.csv: one row per run and volume segment, the run's config as columns.
+
+Where the worker processes are started is the backend: `local` (threads of this
+process, `workers` at a time) or `ray` (one Ray task per run, sim.sweep_ray). Either
+way a run is made by `Workers.execute` and the tables are written here.
 """
 
 from __future__ import annotations
 
+import functools
 import itertools
 import json
 import math
@@ -22,8 +27,9 @@ import sys
 import threading
 import time
 import tomllib
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Generator, Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor, as_completed
+from contextlib import closing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -38,6 +44,7 @@ RESULTS_CSV = "results.csv"
 LOG_DIR = "logs"  # worker logs: <out>/logs/<run name>.log
 ATTEMPTS = 2  # a run that fails is retried once
 LOG_TAIL_LINES = 5  # lines of a failed run's log shown in the report line
+BACKENDS = ("local", "ray")  # where the worker processes run: this machine, or Ray tasks
 _SWEEP_KEYS = {"name", "description", "base", "grid"}
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 
@@ -212,7 +219,7 @@ def _log_tail(path: Path) -> str:
     return " | ".join(lines[-LOG_TAIL_LINES:])
 
 
-class _Workers:
+class Workers:
     """Runs worker processes; remembers the live ones so an interrupt can end them."""
 
     def __init__(self, command: Sequence[str], out_dir: Path) -> None:
@@ -223,6 +230,7 @@ class _Workers:
         self.stopping = False
 
     def execute(self, run: PlannedRun) -> RunOutcome:
+        """Make one run: its process, then once more if it failed; its log in logs/."""
         log_path = self.out_dir / LOG_DIR / f"{run.name}.log"
         start = time.perf_counter()
         reason = ""
@@ -365,18 +373,60 @@ def default_workers() -> int:
     return os.cpu_count() or 1
 
 
+# The backends: each makes the runs it is given and yields their outcomes as they finish,
+# after telling `started` how many it makes at a time (Ray learns that on connecting).
+Started = Callable[[int], None]
+Outcomes = Generator[RunOutcome, None, None]
+Backend = Callable[[Sequence[PlannedRun], Path, Sequence[str] | None, int | None, Started],
+                   Outcomes]
+
+
+def local_backend(todo: Sequence[PlannedRun], out_dir: Path, command: Sequence[str] | None,
+                  workers: int | None, started: Started) -> Outcomes:
+    """Each run a worker process of this machine, `workers` (default: its cores) at a time."""
+    workers = max(1, workers or default_workers())
+    started(workers)
+    pool = Workers(command or worker_command(), out_dir)
+    executor = ThreadPoolExecutor(max_workers=min(workers, len(todo)) or 1)
+    try:
+        futures = [executor.submit(pool.execute, run) for run in todo]
+        for future in as_completed(futures):
+            yield future.result()
+    except BaseException:  # an interrupt, here or in the caller (GeneratorExit)
+        pool.stop()
+        raise
+    finally:
+        executor.shutdown(wait=True, cancel_futures=True)
+
+
+def select_backend(name: str, ray_address: str | None = None) -> Backend:
+    """The backend called `name`; a SweepError (one line) if it is unknown or not installed."""
+    if name == "local":
+        if ray_address is not None:
+            raise SweepError("--ray-address is for --backend ray")
+        return local_backend
+    if name == "ray":
+        from sim.sweep_ray import ray_backend, require_ray
+
+        require_ray()
+        return functools.partial(ray_backend, address=ray_address)
+    raise SweepError(f"unknown backend {name!r}; choose one of {', '.join(BACKENDS)}")
+
+
 def run_sweep(
     spec: SweepSpec,
     out_dir: Path,
     workers: int | None = None,
     progress: Callable[[SweepProgress, RunOutcome | None], None] | None = None,
     command: Sequence[str] | None = None,
+    backend: str = "local",
+    ray_address: str | None = None,
 ) -> SweepResult:
-    """Run every planned run not yet done, `workers` at a time, then collect the results."""
+    """Run every planned run not yet done on the backend, then collect the results here."""
+    make_runs = select_backend(backend, ray_address)
     runs = plan(spec)
-    workers = max(1, workers or default_workers())
     out_dir.mkdir(parents=True, exist_ok=True)
-    state = SweepProgress(total=len(runs), workers=workers)
+    state = SweepProgress(total=len(runs), workers=max(1, workers or default_workers()))
     outcomes: list[RunOutcome] = []
     todo: list[PlannedRun] = []
     for run in runs:
@@ -386,26 +436,24 @@ def run_sweep(
             state.skipped += 1
         else:
             todo.append(run)
-    if progress:
-        progress(state, None)
-    pool = _Workers(command or worker_command(), out_dir)
-    executor = ThreadPoolExecutor(max_workers=min(workers, len(todo)) or 1)
-    try:
-        futures = [executor.submit(pool.execute, run) for run in todo]
-        for future in as_completed(futures):
-            outcome = future.result()
-            outcomes.append(outcome)
-            state.done += 1
-            state.failed += not outcome.ok
-            if outcome.ok:
-                state.run_walls.append(outcome.wall_s)
-            if progress:
-                progress(state, outcome)
-    except BaseException:
-        pool.stop()
-        raise
-    finally:
-        executor.shutdown(wait=True, cancel_futures=True)
+
+    def started(n_workers: int) -> None:
+        state.workers = n_workers
+        if progress:
+            progress(state, None)
+
+    if not todo:
+        started(state.workers)
+    else:
+        with closing(make_runs(todo, out_dir, command, workers, started)) as made:
+            for outcome in made:
+                outcomes.append(outcome)
+                state.done += 1
+                state.failed += not outcome.ok
+                if outcome.ok:
+                    state.run_walls.append(outcome.wall_s)
+                if progress:
+                    progress(state, outcome)
     order = {run.name: i for i, run in enumerate(runs)}
     outcomes.sort(key=lambda o: order[o.run.name])
     results = collect(out_dir, runs)
