@@ -255,6 +255,8 @@ class Workers:
             proc = subprocess.Popen([*self.command, str(self.out_dir)], stdin=subprocess.PIPE,
                                     stdout=log, stderr=subprocess.STDOUT)
             with self._lock:
+                if self.stopping:  # stop() came while the process was starting
+                    proc.kill()
                 self._live.add(proc)
             try:
                 proc.communicate(json.dumps(run.cfg.to_dict()).encode())
