@@ -1,5 +1,6 @@
 # Two commands from a fresh clone: `make run` (the default job) and `make test`.
-# Each creates the virtual environment in .venv when it is missing or stale.
+# Each creates the virtual environment in .venv when it is missing or stale. It has the
+# `cluster` extra (Ray) too, so that the tests of `vtl sweep --backend ray` run.
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
@@ -7,10 +8,10 @@ STAMP := $(VENV)/.installed
 
 .PHONY: run test lint bench clean
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml Makefile
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e '.[dev]'
+	$(BIN)/pip install --quiet -e '.[dev,cluster]'
 	touch $(STAMP)
 
 run: $(STAMP)
