@@ -15,6 +15,7 @@ from sim.config import ConfigError, resolve_config
 from sim.profiles import PROFILES
 from sim.scenario import ScenarioError
 from sim.sumo_driver import SumoError
+from sim.termination import sigterm_as_interrupt
 
 DESCRIPTION = """\
 vtl: message-level co-simulation of intersection control for connected, autonomous
@@ -333,6 +334,11 @@ def _cmd_report(args: argparse.Namespace) -> int:
 def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.WARNING, format="%(name)s: %(message)s")
     args = build_parser().parse_args(argv)
+    with sigterm_as_interrupt():  # a SIGTERM ends a run or a sweep as Ctrl-C does
+        return _dispatch(args)
+
+
+def _dispatch(args: argparse.Namespace) -> int:
     try:
         if args.command == "run":
             return _cmd_run(args)

@@ -38,6 +38,7 @@ import pandas as pd
 
 from sim.config import ConfigError, RunConfig, build_config, set_dotted
 from sim.run import SUMMARY_FILE
+from sim.termination import end_with_parent, sigterm_as_interrupt
 
 RESULTS_PARQUET = "results.parquet"
 RESULTS_CSV = "results.csv"
@@ -280,8 +281,14 @@ def worker_main(argv: list[str]) -> int:
 
     logging.basicConfig(level=logging.WARNING, format="%(name)s: %(message)s")
     (out_dir,) = argv
-    cfg = build_config(json.loads(sys.stdin.read()))
-    result = run(cfg, Path(out_dir))
+    try:
+        with sigterm_as_interrupt():
+            end_with_parent()
+            cfg = build_config(json.loads(sys.stdin.read()))
+            result = run(cfg, Path(out_dir))
+    except KeyboardInterrupt as exc:
+        print(f"interrupted: {exc}", file=sys.stderr)
+        return 130
     print(f"done: {result.out_dir}")
     return 0
 
