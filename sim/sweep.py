@@ -44,6 +44,7 @@ RESULTS_PARQUET = "results.parquet"
 RESULTS_CSV = "results.csv"
 LOG_DIR = "logs"  # worker logs: <out>/logs/<run name>.log
 ATTEMPTS = 2  # a run that fails is retried once
+STOP_GRACE_S = 5.0  # a stopped worker has this long to finish its files before SIGKILL
 LOG_TAIL_LINES = 5  # lines of a failed run's log shown in the report line
 BACKENDS = ("local", "ray")  # where the worker processes run: this machine, or Ray tasks
 _SWEEP_KEYS = {"name", "description", "base", "grid"}
@@ -267,9 +268,17 @@ class Workers:
             return proc.returncode
 
     def stop(self) -> None:
+        """End the live workers: SIGTERM (each closes its run.mcap), SIGKILL after a grace."""
         self.stopping = True
         with self._lock:
-            for proc in self._live:
+            live = list(self._live)
+        for proc in live:
+            proc.terminate()
+        deadline = time.monotonic() + STOP_GRACE_S
+        for proc in live:
+            try:
+                proc.wait(timeout=max(deadline - time.monotonic(), 0.0))
+            except subprocess.TimeoutExpired:
                 proc.kill()
 
 

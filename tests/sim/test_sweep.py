@@ -326,3 +326,45 @@ def test_progress_bar_on_a_tty(tmp_path: Path) -> None:
     text = stream.getvalue()
     assert text.startswith("\r[" + "#" * 15 + "-" * 15 + "] 2/4 runs  ~5s left")
     assert text.endswith("\n")
+
+
+GRACEFUL = """\
+import pathlib, signal, sys, time
+out = pathlib.Path(sys.argv[-1])
+def done(*_):
+    (out / "closed").write_text("files finished")
+    sys.exit(130)
+signal.signal(signal.SIGTERM, done if "graceful" in sys.argv else signal.SIG_IGN)
+(out / "started").write_text("")
+time.sleep(60)
+"""
+
+
+@pytest.mark.parametrize("mode", ["graceful", "stubborn"])
+def test_stop_asks_workers_to_finish_then_kills_the_stubborn(
+        tmp_path: Path, mode: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    import threading
+
+    import sim.sweep as sweep_module
+
+    monkeypatch.setattr(sweep_module, "STOP_GRACE_S", 1.0)
+    worker = write(tmp_path, GRACEFUL, "worker.py")
+    (run, *_) = plan(parse_sweep({"grid": {"seed": [1]}}, "s.toml", "s"))
+    pool = sweep_module.Workers([sys.executable, str(worker), mode], tmp_path)
+    outcomes: list[RunOutcome] = []
+    thread = threading.Thread(target=lambda: outcomes.append(pool.execute(run)))
+    thread.start()
+    deadline = time.monotonic() + 30
+    while not (tmp_path / "started").exists() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    start = time.monotonic()
+    pool.stop()
+    thread.join(timeout=30)
+    assert not thread.is_alive() and not outcomes[0].ok
+    assert outcomes[0].attempts == 2 and "attempt 2" not in outcomes[0].log_path.read_text()
+    if mode == "graceful":  # SIGTERM first: the run could close its files
+        assert (tmp_path / "closed").read_text() == "files finished"
+        assert "exit status 130" in outcomes[0].error
+    else:  # it ignored SIGTERM: killed once the grace was over
+        assert not (tmp_path / "closed").exists()
+        assert "SIGKILL" in outcomes[0].error and time.monotonic() - start >= 1.0
