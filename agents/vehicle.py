@@ -96,6 +96,7 @@ class VehicleAgent:
         self._speed_mode_sent = False
         self._in_failsafe = False
         self._failsafe_counted = False
+        self._committed = False  # late on its plan and unable to stop: crosses at speed
 
     @property
     def fixed_xy(self) -> tuple[float, float] | None:
@@ -152,6 +153,7 @@ class VehicleAgent:
         d = state.dist_to_stop_m
         if d < 0:  # crossing or past the junction: SUMO drives
             self._in_failsafe = False
+            self._committed = False
             return -1.0
         res = self.valid_reservation(step.t_ns)
         if res is not None:
@@ -160,6 +162,14 @@ class VehicleAgent:
                 self._in_failsafe = False
                 self._failsafe_counted = False
                 return self._arrival_speed(d, state.speed_mps, (my_t - step.t_ns) / NS_PER_S)
+            if self._committed or (not self._in_failsafe and stop_speed(
+                    d - cfg.stop_margin_m, cfg.failsafe_decel_mps2) < state.speed_mps):
+                # Fell late while on the plan, and can no longer stop before the line:
+                # braking would only crawl into the junction. It crosses at speed, in the
+                # shortest time; the ITC sees it in the beacons and keeps the junction
+                # clear for it. (A car already braking for the line keeps braking.)
+                self._committed = True
+                return cfg.speed_cap_mps
         return self._failsafe_speed(step, state, d, out)
 
     def _arrival_speed(self, d: float, v: float, to_go_s: float) -> float:

@@ -82,6 +82,7 @@ class VtlEvController:
         self._tracks_now: dict[str, Track] = {}
         self._vehicle_rev: dict[str, int] = {}  # newest reservation revision each reports
         self._ended_evs: set[str] = set()
+        self._detached: set[tuple[str, str]] = set()  # (vehicle, platoon it was late for)
         self._t_now = 0
 
     # -- 1. tracks ------------------------------------------------------------------
@@ -156,7 +157,7 @@ class VtlEvController:
 
     def _update_platoons(self, tracks: dict[str, Track], frozen: frozenset[str],
                          t_ns: int) -> None:
-        self.book.update(tracks, frozen)
+        self.book.update(tracks, frozen, self._may_join)
         for pid in self.book.platoons:
             slot = self.table.current.get(pid)
             if slot is not None and any(v in self._member_crossed for v in slot.members):
@@ -178,6 +179,7 @@ class VtlEvController:
                 self.table.release(pid, keep_until_clear=True)  # lost: keep its slot
             self._crossing.discard(pid)
             self._last_sent.pop(pid, None)
+            self._detached = {(v, p) for v, p in self._detached if p != pid}
 
     def _after_crossing(self, slot: Slot, t_ns: int) -> Slot:
         """The block left by a platoon whose last member has just crossed the stop line."""
@@ -217,22 +219,64 @@ class VtlEvController:
                 missed.add(pid)
         return missed
 
+    def _late(self, track: Track, due_ns: int, t_ns: int) -> bool:
+        """The vehicle cannot be at the line within the late tolerance of its time any more:
+        it is past it, or even full acceleration from its state now would not make it."""
+        cfg = self.cfg
+        reach = kin.earliest_arrival(track.dist_m, track.speed_mps, cfg.plan_accel_mps2,
+                                     cfg.plan_max_speed_mps)
+        return t_ns + _ns(reach) > due_ns + _ns(cfg.late_tolerance_s)
+
     def _detach_late_members(self, tracks: dict[str, Track], t_ns: int) -> None:
-        """Members of a crossing platoon that missed their own time get a platoon of their own."""
-        late = _ns(self.cfg.late_tolerance_s)
-        for pid in sorted(self._crossing & set(self.book.platoons)):
+        """Followers that will miss their own time, while they can still stop, get a platoon
+        of their own (and so a slot of their own); in a crossing platoon the leader too."""
+        decel = self.cfg.plan_decel_mps2
+        for pid in sorted(self.book.platoons):
             slot = self.table.current.get(pid)
             platoon = self.book.platoons[pid]
             if slot is None:
                 continue
-            gone = [v for v in platoon.members if v in tracks and (
+            first_allowed = 0 if pid in self._crossing else 1  # a late leader: _missed
+            gone = [v for v in platoon.members[first_allowed:] if v in tracks and (
                     v not in slot.members or (
-                        t_ns > slot.member_time_ns(v) + late
-                        and kin.can_stop(tracks[v].dist_m, tracks[v].speed_mps,
-                                         self.cfg.plan_decel_mps2)))]
+                        self._late(tracks[v], slot.member_time_ns(v), t_ns)
+                        and kin.can_stop(tracks[v].dist_m, tracks[v].speed_mps, decel)))]
             if gone:
                 first = platoon.members.index(gone[0])
-                self.book.detach(pid, platoon.members[first:])
+                tail = platoon.members[first:]
+                self.book.detach(pid, tail)
+                self._detached.update((vid, pid) for vid in tail)
+
+    def _may_join(self, platoon: Platoon, newcomers: list[str]) -> bool:
+        """A vehicle detached from a platoon for being late does not join it again."""
+        return not any((vid, platoon.platoon_id) in self._detached for vid in newcomers)
+
+    def _cover_committed_late(self, tracks: dict[str, Track], t_ns: int) -> None:
+        """A member that is late and can no longer stop crosses anyway (at speed: the
+        vehicle side commits): its platoon's block grows to cover it, and the conflicting
+        slots that now overlap it are moved in `_plan`."""
+        cfg = self.cfg
+        for pid, slot in list(self.table.current.items()):
+            grown = slot
+            for vid in slot.members:
+                tr = tracks.get(vid)
+                if (tr is None or vid in self._member_crossed
+                        or kin.can_stop(tr.dist_m, tr.speed_mps, cfg.plan_decel_mps2)
+                        or not self._late(tr, slot.member_time_ns(vid), t_ns)):
+                    continue
+                reach = kin.earliest_arrival(tr.dist_m, tr.speed_mps, cfg.plan_accel_mps2,
+                                             cfg.plan_max_speed_mps)
+                at_line = t_ns + _ns(reach)
+                slow = min(grown.slow_mps, tr.speed_mps)
+                path_m = self.jmap.movements[slot.movement].length_m + tr.length_m
+                cross_s = kin.time_to_cover(path_m, slow, cfg.plan_accel_mps2,
+                                            cfg.plan_max_speed_mps)
+                grown = replace(grown, last_arrive_ns=max(grown.last_arrive_ns, at_line),
+                                slow_mps=slow, clear_ns=max(
+                                    grown.clear_ns,
+                                    at_line + _ns(cfg.late_tolerance_s + cross_s)))
+            if grown != slot:
+                self.table.current[pid] = grown
 
     # -- 4. plan --------------------------------------------------------------------
     def _earliest(self, platoon: Platoon, tracks: dict[str, Track], t_ns: int) -> int:
@@ -366,7 +410,8 @@ class VtlEvController:
             if slot is None and not self._within_horizon(p, tracks):
                 continue  # decided later, when the picture is fuller
             if (slot is None or p.platoon_id in missed or self._overlaps(slot, ideal)
-                    or self._behind_order(p, slot, tracks)):
+                    or self._behind_order(p, slot, tracks)
+                    or self.table.conflict_shift(slot, p.platoon_id) > 0):  # a block grew
                 self._grant(p, self._find_slot(p, tracks, t_ns, ideal))
             elif p.changed:
                 self._replan(p, tracks, t_ns, ideal, keep_time=True)
@@ -461,6 +506,7 @@ class VtlEvController:
         self._update_platoons(tracks, frozen, t)
         self.table.expire(t)
         self._confirm(view)
+        self._cover_committed_late(tracks, t)
         self._plan(tracks, t, self._frozen(tracks), self._missed(tracks, t))
         decision.frames += self._announce(tracks, radio, xy, t)
         decision.platoons_ended, self.ended = self.ended, []

@@ -239,3 +239,30 @@ def test_after_crossing_it_gives_control_back() -> None:
     assert drive.commanded == -1.0
     out = drive.step()
     assert not any(isinstance(c, SetSpeed) for c in out.commands)  # once
+
+
+def test_late_on_its_plan_and_unable_to_stop_it_crosses_at_speed() -> None:
+    # On its plan until the tolerance ran out, held back (a slow leader, here: frozen
+    # speed), 8 m before the line at 10 m/s: no fail-safe braking could stop it there.
+    drive = Drive(_agent(), 28.0, 10.0)
+    drive.step(_res(arrive_s=1.5), move=False)
+    assert drive.commanded > 0
+    while drive.t_ns <= round(1.5 * S) + LATE:
+        drive.step(move=False)
+        drive.d -= 10.0 * DT  # held at 10 m/s whatever it was told
+    assert _bound(drive.d) < drive.v  # it cannot stop before the line any more
+    drive.step()
+    assert drive.commanded == CFG.speed_cap_mps  # not a crawl into the junction
+    assert not drive.logs("failsafe")
+    while drive.d >= 0:
+        drive.step()
+        assert drive.commanded == CFG.speed_cap_mps  # and it stays committed to cross
+
+
+def test_late_but_able_to_stop_it_stops_before_the_line() -> None:
+    drive = Drive(_agent(), 60.0, 10.0)
+    drive.step(_res(arrive_s=1.0), move=False)  # far too soon: it cannot make it
+    for _ in range(300):
+        drive.step()
+    assert drive.crossed_t_ns is None and drive.d >= 0
+    assert drive.commanded == 0.0

@@ -423,3 +423,57 @@ def test_a_platoon_is_first_planned_within_the_grant_horizon() -> None:
     car.dist = 60.0  # ~4.3 s from the line: now it is planned
     junction.run(2)
     assert junction.latest("h1").dest == ("h1",)
+
+
+# -- members that fall late -------------------------------------------------------------
+
+def test_a_follower_that_will_be_late_is_detached_while_it_can_still_stop() -> None:
+    a = Car("a", "N_in", "S_out", 40.0, 10.0)
+    b = Car("b", "N_in", "S_out", 48.0, 10.0)
+    junction = Junction(a, b)
+    junction.step()
+    r = junction.latest("b")
+    assert r.dest == ("a", "b")
+    due_b = r.arrive_t_ns + r.headway_ns
+    b.speed = 0.0  # held up (say, by a car cutting in): it stands, and could stop anyway
+    detached_at = None
+    while junction.t_ns < due_b:
+        junction.step()
+        if junction.latest("b").dest == ("b",):
+            detached_at = junction.t_ns
+            break
+    # Detached before its own time passed: from rest it could not have made it.
+    assert detached_at is not None and detached_at < due_b
+    assert junction.latest("a").dest == ("a",)
+
+
+def test_a_late_member_that_cannot_stop_grows_its_block_and_foes_move_away() -> None:
+    a = Car("a", "W_in", "E_out", 30.0, 10.0)
+    b = Car("b", "W_in", "E_out", 38.0, 10.0)
+    c = Car("c", "N_in", "S_out", 80.0, 10.0)  # a foe of W straight
+    junction = Junction(a, b, c)
+    junction.step()
+    r = junction.latest("b")
+    assert r.dest == ("a", "b")
+    due_b = r.arrive_t_ns + r.headway_ns
+    for i, car in enumerate((a, b)):  # each drives to be at the line at its own time
+        car.speed = car.dist / ((r.arrive_t_ns + i * r.headway_ns - junction.t_ns) / S)
+    ctrl = junction.ctrl
+    (pid,) = [p for p, s in ctrl.table.current.items() if "b" in s.members]
+    granted = ctrl.table.current[pid]
+    while junction.t_ns < due_b:
+        junction.step(check=False)
+    b.dist, b.speed = 12.0, 11.0  # held back, now late: 12 m before the line at 11 m/s
+    assert not kin.can_stop(b.dist, b.speed, CFG.plan_decel_mps2)
+    junction.step(check=False)
+    grown = ctrl.table.current[pid]
+    at_line = junction.t_ns - STEP + _ns(kin.earliest_arrival(12.0, 11.0, CFG.plan_accel_mps2,
+                                                             VMAX))
+    assert grown.last_arrive_ns >= at_line > granted.last_arrive_ns
+    assert grown.clear_ns > granted.clear_ns
+    assert grown.revision == granted.revision  # nothing to tell a and b: they just go
+    # c's slot, now and after, clears the grown block.
+    junction.run(3, check=False)
+    c_slot = [s for s in ctrl.table.current.values() if "c" in s.members][0]
+    assert ctrl.table.shift_needed(c_slot, ctrl.table.current[pid]) == 0
+    assert junction.latest("c").arrive_t_ns >= grown.clear_ns
