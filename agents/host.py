@@ -15,7 +15,7 @@ from collections.abc import Callable, Iterable
 from comms.agent import Agent, StepInput
 from comms.clock import HostClock
 from comms.frames import Frame
-from comms.wire import AgentLog, AnyCommand, Done, Joined, Spawn, Tick, pack_frames
+from comms.wire import AgentLog, AnyCommand, Done, Joined, Listening, Spawn, Tick, pack_frames
 
 log = logging.getLogger(__name__)
 
@@ -33,6 +33,7 @@ class AgentHost:
         self._make_agent = make_agent
         self._agents: dict[str, Agent] = {}
         self._pending_joins: list[Agent] = list(fixed_agents)
+        self._listens: dict[str, tuple[str, ...]] = {}  # what the air was last told
         for agent in self._pending_joins:
             self._agents[agent.agent_id] = agent
 
@@ -42,6 +43,8 @@ class AgentHost:
 
     def handle(self, tick: Tick) -> Done:
         left = [vid for vid in tick.removed if self._agents.pop(vid, None) is not None]
+        for vid in left:
+            self._listens.pop(vid, None)
         joining = self._pending_joins
         self._pending_joins = []
         for spawn in tick.spawned:
@@ -66,6 +69,7 @@ class AgentHost:
             frames.extend(out.frames)
             commands.extend(out.commands)
             logs.extend(out.logs)
+        listening = self._listen_changes(joining)
         joined = tuple(
             Joined(
                 agent_id=a.agent_id,
@@ -81,9 +85,22 @@ class AgentHost:
             frames=pack_frames(frames),  # type: ignore[arg-type]
             commands=tuple(commands),
             joined=joined,
+            listening=listening,
             left=tuple(left),
             logs=tuple(logs),
         )
+
+    def _listen_changes(self, joining: list[Agent]) -> tuple[Listening, ...]:
+        """Agents whose listen set changed in this step (a joining agent's is in its Joined)."""
+        for agent in joining:
+            self._listens[agent.agent_id] = tuple(agent.listens)
+        changed = []
+        for agent_id in sorted(self._agents):
+            listens = self._agents[agent_id].listens
+            if listens != self._listens[agent_id]:
+                self._listens[agent_id] = tuple(listens)
+                changed.append(Listening(agent_id=agent_id, listens=tuple(listens)))
+        return tuple(changed)
 
     def serve(self, clock: HostClock, first_tick_timeout_s: float) -> int:
         """Answer ticks until the driver says stop; returns the number of steps served."""

@@ -32,7 +32,10 @@ class StepOutput:
 
 class Agent(Protocol):
     agent_id: str
-    listens: tuple[str, ...]  # frame type names this agent's radio receives
+    # Topics this agent's radio receives: frame type names ("Beacon"), or a type narrowed
+    # to one station type of sender ("Beacon:ev"). An agent may change them in step():
+    # the host reports the change and the air applies it from that step's frames on.
+    listens: tuple[str, ...]
 
     @property
     def fixed_xy(self) -> tuple[float, float] | None:

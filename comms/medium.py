@@ -6,6 +6,17 @@ of sender and receivers at send time, and keeps the surviving copies until the
 first step whose time is >= their arrival time (never before step k+1). Because
 every fate is keyed and everything is sorted, the outcome does not depend on how
 agents are spread over hosts or processes.
+
+A receiver is whoever listens to the frame's topic when the frame is sent: an
+agent says which topics it listens to when it joins and whenever that changes
+(`listen`), so a copy is decided, kept and recorded only for current listeners.
+A topic is a frame type name (`Beacon`: every such frame) or a frame type and a
+sender's station type (`Beacon:ev`: only the EVs' beacons). A copy already on its
+way is delivered even if its receiver stops listening. A fate is keyed by (sender,
+seq, receiver) alone, so who else listens never changes the fate of a copy.
+
+Copies are kept in columns (numpy arrays of frame index, receiver, arrival time),
+never as one Python object each: a step can hold many thousands of them.
 """
 
 from __future__ import annotations
@@ -21,10 +32,13 @@ from comms.frames import Frame, frame_type_name
 from comms.keyed_random import id_hash
 from comms.wire import Delivery
 
-# A copy of a frame on its way: (arrival_t_ns, sender, seq, receiver, frame).
-_Pending = tuple[int, str, int, str, Frame]
-
+TOPIC_SEP = ":"  # "Beacon:ev": a frame type, narrowed to one station type of sender
 RECEIVER_LEFT = "receiver_left"  # the receiver's vehicle arrived before the frame did
+# Reasons a copy was dropped, by code: the channel's, then the medium's own.
+REASONS: tuple[str, ...] = (*DROP_REASONS, RECEIVER_LEFT)
+_LEFT = REASONS.index(RECEIVER_LEFT)
+
+IntArray = npt.NDArray[np.int64]
 
 
 @dataclass
@@ -32,16 +46,103 @@ class _Listener:
     agent_id: str
     host: str
     hash: int
+    serial: int  # index of agent_id in Medium._ids
     listens: frozenset[str]
     fixed_xy: tuple[float, float] | None
 
 
+@dataclass(frozen=True)
+class Copies:
+    """Copies of frames, one row each: `frames[frame_i[n]]` to `receiver[n]`.
+
+    `value[n]` is the arrival time (ns) of a delivered copy, or the reason code (an
+    index into REASONS) of a dropped one.
+    """
+
+    frames: list[Frame]
+    frame_i: IntArray
+    receiver: npt.NDArray[np.object_]  # agent ids
+    value: IntArray
+
+    def __len__(self) -> int:
+        return len(self.frame_i)
+
+    def rows(self) -> list[tuple[Frame, str, int]]:
+        frames = self.frames
+        return [(frames[i], rx, v) for i, rx, v in zip(
+            self.frame_i.tolist(), self.receiver.tolist(), self.value.tolist(), strict=True)]
+
+
+@dataclass(frozen=True)
+class CopyColumns:
+    """Copies as record columns (for /v2x/delivered and /v2x/dropped)."""
+
+    frame_type: list[str]
+    sender: list[str]
+    seq: list[int]
+    receiver: list[str]
+    send_t_ns: IntArray
+    value: IntArray
+
+
+def copy_columns(chunks: list[Copies]) -> CopyColumns:
+    """The columns of many chunks of copies, in order, expanded from per-frame values."""
+    types, senders, seqs, send_ts, receivers, values = [], [], [], [], [], []
+    for c in chunks:
+        if not len(c):
+            continue
+        types.append(np.array([frame_type_name(f) for f in c.frames], dtype=object)[c.frame_i])
+        senders.append(np.array([f.sender_id for f in c.frames], dtype=object)[c.frame_i])
+        seqs.append(np.fromiter((f.seq for f in c.frames), np.int64, len(c.frames))[c.frame_i])
+        send_ts.append(
+            np.fromiter((f.send_t_ns for f in c.frames), np.int64, len(c.frames))[c.frame_i])
+        receivers.append(c.receiver)
+        values.append(c.value)
+    if not types:
+        empty = np.zeros(0, dtype=np.int64)
+        return CopyColumns([], [], [], [], empty, empty)
+    return CopyColumns(
+        frame_type=np.concatenate(types).tolist(), sender=np.concatenate(senders).tolist(),
+        seq=np.concatenate(seqs).tolist(), receiver=np.concatenate(receivers).tolist(),
+        send_t_ns=np.concatenate(send_ts), value=np.concatenate(values),
+    )
+
+
 @dataclass
 class StepRadioLog:
-    """What the medium did in one step, for the recorder and the metrics."""
+    """What the medium did in one step, for the recorder and the metrics (columnar)."""
 
-    delivered: list[tuple[Frame, str, int]] = field(default_factory=list)  # (frame, rx, arrival)
-    dropped: list[tuple[Frame, str, str]] = field(default_factory=list)  # (frame, rx, reason)
+    delivered_chunks: list[Copies] = field(default_factory=list)  # value: arrival time
+    dropped_chunks: list[Copies] = field(default_factory=list)  # value: reason code
+
+    @property
+    def n_delivered(self) -> int:
+        return sum(len(c) for c in self.delivered_chunks)
+
+    @property
+    def n_dropped(self) -> int:
+        return sum(len(c) for c in self.dropped_chunks)
+
+    @property
+    def delivered(self) -> list[tuple[Frame, str, int]]:
+        """(frame, receiver, arrival_t_ns) per copy, one Python tuple each: for tests."""
+        return [row for c in self.delivered_chunks for row in c.rows()]
+
+    @property
+    def dropped(self) -> list[tuple[Frame, str, str]]:
+        """(frame, receiver, reason) per copy, one Python tuple each: for tests."""
+        return [(frame, rx, REASONS[code])
+                for c in self.dropped_chunks for frame, rx, code in c.rows()]
+
+
+@dataclass(frozen=True)
+class _InFlight:
+    """Copies decided in one step that fall due in one later step (receivers by serial)."""
+
+    frames: list[Frame]
+    frame_i: IntArray
+    receiver: IntArray
+    arrival_t_ns: IntArray
 
 
 class Medium:
@@ -49,8 +150,12 @@ class Medium:
         self.model = model
         self.step_ns = step_ns
         self._listeners: dict[str, _Listener] = {}
-        self._by_type: dict[str, list[_Listener]] = {}
-        self._pending: dict[int, list[_Pending]] = defaultdict(list)
+        # Per frame type: its listeners by id, each with the station types it takes
+        # (None: all of them).
+        self._by_type: dict[str, list[tuple[_Listener, frozenset[str] | None]]] = {}
+        self._pending: dict[int, list[_InFlight]] = defaultdict(list)
+        self._ids: list[str] = []  # every agent id ever joined, by serial
+        self._serial_of: dict[str, int] = {}
 
     # -- membership -------------------------------------------------------------
     def join(
@@ -60,21 +165,33 @@ class Medium:
         listens: tuple[str, ...],
         fixed_xy: tuple[float, float] | None = None,
     ) -> None:
+        serial = self._serial_of.setdefault(agent_id, len(self._ids))
+        if serial == len(self._ids):
+            self._ids.append(agent_id)
         self._listeners[agent_id] = _Listener(
-            agent_id, host, id_hash(agent_id), frozenset(listens), fixed_xy
+            agent_id, host, id_hash(agent_id), serial, frozenset(listens), fixed_xy
         )
         self._by_type.clear()
+
+    def listen(self, agent_id: str, listens: tuple[str, ...]) -> None:
+        """From now on the agent receives these frame types (its copies in flight still arrive)."""
+        listener = self._listeners.get(agent_id)
+        if listener is not None and listener.listens != frozenset(listens):
+            listener.listens = frozenset(listens)
+            self._by_type.clear()
 
     def leave(self, agent_id: str) -> None:
         if self._listeners.pop(agent_id, None) is not None:
             self._by_type.clear()
 
-    def _listeners_of(self, frame_type: str) -> list[_Listener]:
+    def _listeners_of(self, frame_type: str) -> list[tuple[_Listener, frozenset[str] | None]]:
         if frame_type not in self._by_type:
-            self._by_type[frame_type] = sorted(
-                (lst for lst in self._listeners.values() if frame_type in lst.listens),
-                key=lambda lst: lst.agent_id,
-            )
+            found = []
+            for lst in sorted(self._listeners.values(), key=lambda lst: lst.agent_id):
+                stations = _stations(lst.listens, frame_type)
+                if stations is None or stations:
+                    found.append((lst, stations))
+            self._by_type[frame_type] = found
         return self._by_type[frame_type]
 
     # -- transmission -----------------------------------------------------------
@@ -101,14 +218,14 @@ class Medium:
         positions: dict[str, tuple[float, float]],
         log: StepRadioLog,
     ) -> None:
-        listeners = [
-            (lst, xy)
-            for lst in self._listeners_of(frame_type)
-            if (xy := lst.fixed_xy or positions.get(lst.agent_id)) is not None
-        ]
+        listeners, stations = [], []
+        for lst, only in self._listeners_of(frame_type):
+            if (xy := lst.fixed_xy or positions.get(lst.agent_id)) is not None:
+                listeners.append((lst, xy))
+                stations.append(only)
         if not listeners or not frames:
             return
-        frame_i, listener_i = _pairs(frames, [lst.agent_id for lst, _ in listeners])
+        frame_i, listener_i = _pairs(frames, [lst.agent_id for lst, _ in listeners], stations)
         if frame_i.size == 0:
             return
         # Per-frame and per-listener columns, expanded to the pairs by indexing.
@@ -127,62 +244,99 @@ class Medium:
             receiver_hash=rx_hash[listener_i],
             rx_xy=rx_xy[listener_i],
         )
-        arrival = fates.arrival_t_ns
+        frame_i = frame_i.astype(np.int64)
+        ok = fates.reason == DELIVERED
+        if not ok.all():
+            lost = ~ok
+            ids = np.array([lst.agent_id for lst, _ in listeners], dtype=object)
+            log.dropped_chunks.append(Copies(frames, frame_i[lost], ids[listener_i[lost]],
+                                             fates.reason[lost].astype(np.int64)))
+        if not ok.any():
+            return
+        serials = np.fromiter((lst.serial for lst, _ in listeners), np.int64, len(listeners))
+        arrival = fates.arrival_t_ns[ok]
+        frame_i, receiver = frame_i[ok], serials[listener_i[ok]]
         due_step = np.maximum(k + 1, -(-arrival // self.step_ns))  # ceil without floats
-        ids = [lst.agent_id for lst, _ in listeners]
-        pending = self._pending
-        for i, j, reason, arrival_ns, step in zip(
-            frame_i.tolist(), listener_i.tolist(), fates.reason.tolist(), arrival.tolist(),
-            due_step.tolist(), strict=True,
-        ):
-            frame = frames[i]
-            if reason != DELIVERED:
-                log.dropped.append((frame, ids[j], DROP_REASONS[reason]))
-                continue
-            pending[step].append((arrival_ns, frame.sender_id, frame.seq, ids[j], frame))
+        for step in np.unique(due_step).tolist():
+            rows = due_step == step
+            self._pending[step].append(
+                _InFlight(frames, frame_i[rows], receiver[rows], arrival[rows]))
 
     # -- delivery ---------------------------------------------------------------
     def due(self, k: int, log: StepRadioLog) -> dict[str, list[Delivery]]:
         """The deliveries of step k per host, each list sorted by (arrival, sender, seq)."""
-        pending = self._pending.pop(k, [])
-        pending.sort(key=lambda p: p[:4])
-        out: dict[str, list[Delivery]] = defaultdict(list)
-        # Copies of one frame for several agents of one host travel as one Delivery.
-        open_delivery: dict[str, tuple[int, str, int, list[str], Frame]] = {}
-
-        def close(host: str) -> None:
-            arrival, _, _, receivers, frame = open_delivery.pop(host)
-            out[host].append(
-                Delivery(arrival_t_ns=arrival, to=tuple(receivers), frame=frame)  # type: ignore[arg-type]
-            )
-
-        for arrival, sender, seq, receiver, frame in pending:
-            listener = self._listeners.get(receiver)
-            if listener is None:
-                log.dropped.append((frame, receiver, RECEIVER_LEFT))
-                continue
-            log.delivered.append((frame, receiver, arrival))
-            host = listener.host
-            current = open_delivery.get(host)
-            if current is not None and current[:3] == (arrival, sender, seq):
-                current[3].append(receiver)
-                continue
-            if current is not None:
-                close(host)
-            open_delivery[host] = (arrival, sender, seq, [receiver], frame)
-        for host in list(open_delivery):
-            close(host)
-        return dict(out)
+        batches = self._pending.pop(k, [])
+        if not batches:
+            return {}
+        frames: list[Frame] = []
+        frame_parts = []
+        for b in batches:
+            frame_parts.append(b.frame_i + len(frames))
+            frames.extend(b.frames)
+        frame_i = np.concatenate(frame_parts)
+        serial = np.concatenate([b.receiver for b in batches])
+        arrival = np.concatenate([b.arrival_t_ns for b in batches])
+        # Sort keys as ranks: frames by (sender, seq), receivers by id.
+        by_sender = sorted(range(len(frames)), key=lambda i: (frames[i].sender_id, frames[i].seq))
+        frame_rank = np.empty(len(frames), dtype=np.int64)
+        frame_rank[by_sender] = np.arange(len(frames))
+        receivers, pos = np.unique(serial, return_inverse=True)
+        names = [self._ids[s] for s in receivers.tolist()]
+        name_rank = np.empty(len(names), dtype=np.int64)
+        name_rank[sorted(range(len(names)), key=names.__getitem__)] = np.arange(len(names))
+        order = np.lexsort((name_rank[pos], frame_rank[frame_i], arrival))
+        frame_i, arrival, pos = frame_i[order], arrival[order], pos[order]
+        # Receivers that left since the frame was sent.
+        hosts = sorted({lst.host for n in names if (lst := self._listeners.get(n)) is not None})
+        host_of = np.array([hosts.index(lst.host) if (lst := self._listeners.get(n)) else -1
+                            for n in names], dtype=np.int64)[pos]
+        rx_names = np.array(names, dtype=object)[pos]
+        left = host_of < 0
+        if left.any():
+            log.dropped_chunks.append(Copies(frames, frame_i[left], rx_names[left],
+                                             np.full(int(left.sum()), _LEFT, dtype=np.int64)))
+            here = ~left
+            frame_i, arrival, rx_names, host_of = (
+                frame_i[here], arrival[here], rx_names[here], host_of[here])
+        log.delivered_chunks.append(Copies(frames, frame_i, rx_names, arrival))
+        return {host: _deliveries(frames, frame_i[rows], arrival[rows], rx_names[rows])
+                for h, host in enumerate(hosts) if (rows := host_of == h).any()}
 
     @property
     def in_flight(self) -> int:
-        return sum(len(v) for v in self._pending.values())
+        return sum(len(b.frame_i) for v in self._pending.values() for b in v)
 
 
-def _pairs(frames: list[Frame], listener_ids: list[str]) -> tuple[npt.NDArray[np.intp],
-                                                                   npt.NDArray[np.intp]]:
+def _deliveries(frames: list[Frame], frame_i: IntArray, arrival: IntArray,
+                receivers: npt.NDArray[np.object_]) -> list[Delivery]:
+    """One host's sorted copies as Deliveries: copies of one frame arriving at once travel
+    together."""
+    start = np.ones(len(frame_i), dtype=bool)
+    start[1:] = (frame_i[1:] != frame_i[:-1]) | (arrival[1:] != arrival[:-1])
+    starts = np.flatnonzero(start).tolist()
+    ends = [*starts[1:], len(frame_i)]
+    names = receivers.tolist()
+    first_frame, first_arrival = frame_i[starts].tolist(), arrival[starts].tolist()
+    return [
+        Delivery(arrival_t_ns=a, to=tuple(names[s:e]), frame=frames[i])  # type: ignore[arg-type]
+        for s, e, i, a in zip(starts, ends, first_frame, first_arrival, strict=True)
+    ]
+
+
+def _stations(listens: frozenset[str], frame_type: str) -> frozenset[str] | None:
+    """The station types whose frames of this type a listen set takes: None for all."""
+    if frame_type in listens:
+        return None
+    prefix = frame_type + TOPIC_SEP
+    return frozenset(t[len(prefix):] for t in listens if t.startswith(prefix))
+
+
+def _pairs(frames: list[Frame], listener_ids: list[str],
+           stations: list[frozenset[str] | None] | None = None,
+           ) -> tuple[npt.NDArray[np.intp], npt.NDArray[np.intp]]:
     """(frame index, listener index) of every copy to decide, frame by frame, listeners in
-    the given order: everyone but the sender, or only the addressees of an addressed frame."""
+    the given order: everyone but the sender, or only the addressees of an addressed frame;
+    a listener narrowed to some station types (`stations`) only gets frames of those."""
     column = {agent_id: j for j, agent_id in enumerate(listener_ids)}
     mask = np.ones((len(frames), len(listener_ids)), dtype=bool)
     for i, frame in enumerate(frames):
@@ -193,5 +347,12 @@ def _pairs(frames: list[Frame], listener_ids: list[str]) -> tuple[npt.NDArray[np
         sender = column.get(frame.sender_id)
         if sender is not None:
             mask[i, sender] = False
+    narrowed: dict[frozenset[str], list[int]] = {}
+    for col, only in enumerate(stations or ()):
+        if only is not None:
+            narrowed.setdefault(only, []).append(col)
+    for only, cols in narrowed.items():
+        others = np.fromiter((f.station_type not in only for f in frames), bool, len(frames))
+        mask[np.ix_(others, np.asarray(cols, dtype=np.intp))] = False
     frame_i, listener_i = np.nonzero(mask)  # row-major: the order of the frames, then listeners
     return frame_i, listener_i

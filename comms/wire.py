@@ -15,7 +15,7 @@ import msgspec
 
 from comms.frames import AnyFrame, StationType
 
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2  # 2: Done.listening (listen sets that change during a run)
 
 
 class VehicleState(msgspec.Struct, frozen=True, array_like=True):
@@ -90,12 +90,22 @@ AnyCommand = Union[SetSpeed, SetSpeedMode, SetLight]  # noqa: UP007
 
 
 class Joined(msgspec.Struct, frozen=True, kw_only=True):
-    """An agent's radio came up: which frame types it listens to, where it stands if fixed."""
+    """An agent's radio came up: the topics it listens to, where it stands if fixed.
+
+    A topic is a frame type name (`Beacon`) or a frame type narrowed to the senders of
+    one station type (`Beacon:ev`)."""
 
     agent_id: str
     listens: tuple[str, ...]
     fixed_x_m: float | None = None  # road-side units have a fixed position
     fixed_y_m: float | None = None
+
+
+class Listening(msgspec.Struct, frozen=True, kw_only=True):
+    """An agent's radio now listens to these topics (from this step's frames on)."""
+
+    agent_id: str
+    listens: tuple[str, ...]
 
 
 class AgentLog(msgspec.Struct, frozen=True, kw_only=True):
@@ -119,6 +129,7 @@ class Done(msgspec.Struct, frozen=True, kw_only=True):
     frames: msgspec.Raw = msgspec.Raw(b"[]")
     commands: tuple[AnyCommand, ...] = ()
     joined: tuple[Joined, ...] = ()
+    listening: tuple[Listening, ...] = ()  # agents whose listen set changed in this step
     left: tuple[str, ...] = ()
     logs: tuple[AgentLog, ...] = ()
 

@@ -21,13 +21,14 @@ from pathlib import Path
 
 import libsumo
 import msgspec
+import numpy as np
 
 from comms import wire
 from comms.channel import ChannelModel
 from comms.clock import ClockServer, HostFailure
-from comms.frames import Frame, frame_type_name
+from comms.frames import Frame
 from comms.keys import RunKeys
-from comms.medium import Medium, StepRadioLog
+from comms.medium import REASONS, Medium, StepRadioLog, copy_columns
 from comms.session import open_session, run_socket_endpoint
 from itc.agent import ITC_ID
 from logs import records as rec
@@ -297,6 +298,11 @@ class Run:
                 if joined.fixed_x_m is not None and joined.fixed_y_m is not None:
                     fixed = (joined.fixed_x_m, joined.fixed_y_m)
                 medium.join(joined.agent_id, host, joined.listens, fixed)
+            for change in done.listening:
+                if roster.host_of.get(change.agent_id) == host:
+                    medium.listen(change.agent_id, change.listens)
+                else:
+                    self._reject(recorder, "foreign_listener", t_ns)
             frames.extend(self._host_frames(host, done, roster, recorder, t_ns, tx_json))
             accepted = [c for c in done.commands if self._may_command(host, c, roster)]
             for _ in range(len(done.commands) - len(accepted)):
@@ -354,20 +360,20 @@ class Run:
             recorder.write("/sim/collisions", rec.Collisions(collisions=truth.collisions), t)
 
     def _record_radio(self, recorder: Recorder, radio: StepRadioLog, t_ns: int) -> None:
-        if radio.delivered:
-            d = radio.delivered
-            recorder.write("/v2x/delivered", rec.Delivered(
-                frame_type=[frame_type_name(f) for f, _, _ in d],
-                sender=[f.sender_id for f, _, _ in d], seq=[f.seq for f, _, _ in d],
-                receiver=[r for _, r, _ in d], latency_ns=[a - f.send_t_ns for f, _, a in d],
-            ), t_ns)
-        if radio.dropped:
-            x = radio.dropped
-            recorder.write("/v2x/dropped", rec.Dropped(
-                frame_type=[frame_type_name(f) for f, _, _ in x],
-                sender=[f.sender_id for f, _, _ in x], seq=[f.seq for f, _, _ in x],
-                receiver=[r for _, r, _ in x], reason=[why for _, _, why in x],
-            ), t_ns)
+        if radio.delivered_chunks:
+            d = copy_columns(radio.delivered_chunks)
+            if d.sender:
+                recorder.write("/v2x/delivered", rec.Delivered(
+                    frame_type=d.frame_type, sender=d.sender, seq=d.seq, receiver=d.receiver,
+                    latency_ns=(d.value - d.send_t_ns).tolist(),
+                ), t_ns)
+        if radio.dropped_chunks:
+            x = copy_columns(radio.dropped_chunks)
+            if x.sender:
+                recorder.write("/v2x/dropped", rec.Dropped(
+                    frame_type=x.frame_type, sender=x.sender, seq=x.seq, receiver=x.receiver,
+                    reason=np.array(REASONS, dtype=object)[x.value].tolist(),
+                ), t_ns)
 
     def _record_rejected(self, recorder: Recorder, clock: ClockServer, t_ns: int) -> None:
         for reason, count in sorted(clock.rejected.items()):

@@ -44,7 +44,8 @@ class Outcome:
     sent: dict[str, list[bytes]] = field(default_factory=dict)  # agent -> encoded frames
     commands: list[bytes] = field(default_factory=list)
     itc_views: list[tuple[int, tuple[str, ...], tuple[str, ...]]] = field(default_factory=list)
-    radio: StepRadioLog = field(default_factory=StepRadioLog)
+    delivered: list[tuple[Frame, str, int]] = field(default_factory=list)
+    dropped: list[tuple[Frame, str, str]] = field(default_factory=list)
     transmitted: list[Frame] = field(default_factory=list)
 
 
@@ -89,6 +90,8 @@ def drive(host_of: dict[str, str], channel: ChannelConfig, seed: int = 5) -> Out
                 fixed = (joined.fixed_x_m, joined.fixed_y_m) if joined.fixed_x_m is not None \
                     else None
                 medium.join(joined.agent_id, name, joined.listens, fixed)  # type: ignore[arg-type]
+            for change in done.listening:
+                medium.listen(change.agent_id, change.listens)
             frames += wire.unpack_frames(done.frames)
             out.commands += [wire.encode(c) for c in done.commands]
         out.transmitted += frames
@@ -96,8 +99,8 @@ def drive(host_of: dict[str, str], channel: ChannelConfig, seed: int = 5) -> Out
             out.sent.setdefault(frame.sender_id, []).append(wire.encode(frame))
         positions = {s.vehicle_id: (s.x_m, s.y_m) for ss in states.values() for s in ss}
         medium.transmit(k, frames, positions, log)
-        out.radio.delivered += log.delivered
-        out.radio.dropped += log.dropped
+        out.delivered += log.delivered
+        out.dropped += log.dropped
         out.itc_views.append((k, tuple(sorted(itc.view.vehicles)),
                               tuple(sorted(itc.view.ev_requests))))
     out.commands.sort()  # hosts answer in any order; compare as a multiset
@@ -112,14 +115,14 @@ def test_itc_sees_no_vehicle_when_every_beacon_is_lost() -> None:
     lossy = ChannelConfig(frames={"Beacon": FrameChannelConfig(loss=1.0)})
     out = drive(ALL_ON_ONE, lossy)
     assert all(vehicles == () for _, vehicles, _ in out.itc_views)
-    assert not any(isinstance(x, Beacon) and rx == ITC_ID for x, rx, _ in out.radio.delivered)
+    assert not any(isinstance(x, Beacon) and rx == ITC_ID for x, rx, _ in out.delivered)
     # Other frames still get through: the EV's request reaches the ITC.
     assert any(evs == ("ev1",) for _, _, evs in out.itc_views)
-    assert any(isinstance(x, EvRequest) and rx == ITC_ID for x, rx, _ in out.radio.delivered)
+    assert any(isinstance(x, EvRequest) and rx == ITC_ID for x, rx, _ in out.delivered)
     # The vehicles did beacon; the channel took every one of them.
     beacons = [x for x in out.transmitted if isinstance(x, Beacon)]
     assert len(beacons) > 100
-    assert [why for x, _, why in out.radio.dropped if isinstance(x, Beacon)] == (
+    assert [why for x, _, why in out.dropped if isinstance(x, Beacon)] == (
         ["loss"] * len(beacons))
 
 
@@ -139,6 +142,6 @@ def test_one_host_or_several_gives_the_same_run() -> None:
     assert a.sent == b.sent
     assert a.commands == b.commands
     assert a.itc_views == b.itc_views
-    assert a.radio.delivered == b.radio.delivered
-    assert a.radio.dropped == b.radio.dropped
-    assert {why for _, _, why in a.radio.dropped} == {"loss", "out_of_range", "receiver_left"}
+    assert a.delivered == b.delivered
+    assert a.dropped == b.dropped
+    assert {why for _, _, why in a.dropped} == {"loss", "out_of_range", "receiver_left"}

@@ -111,6 +111,73 @@ def test_listeners_get_only_the_frame_types_they_listen_to() -> None:
     assert len(log.delivered) == 5
 
 
+def test_a_changed_listen_set_applies_to_frames_sent_from_then_on() -> None:
+    medium = _medium(latency_ms=150.0)  # delivered two steps after sending
+    radio = Radio("v1", "car")
+    for vid in ("v1", "v2", "v3"):
+        medium.join(vid, "h1", (*VEHICLE_LISTENS, "Beacon"))
+    positions = {"v1": (0.0, 0.0), "v2": (0.0, 10.0), "v3": (0.0, 20.0)}
+    log = StepRadioLog()
+    first, second = _beacon(radio, 1), _beacon(radio, 2)
+    medium.transmit(1, [first], positions, log)
+    medium.listen("v2", VEHICLE_LISTENS)  # v2 stops taking beacons in
+    medium.transmit(2, [second], positions, log)
+    # The copy on its way when v2 stopped listening still arrives; no later one is made.
+    assert _received(medium.due(3, log)) == {"v2": [first], "v3": [first]}
+    assert _received(medium.due(4, log)) == {"v3": [second]}
+    assert log.dropped == []
+
+
+def test_only_current_listeners_get_copies_and_one_that_starts_gets_the_next_frames() -> None:
+    medium = _medium(latency_ms=150.0)
+    radio = Radio("v1", "car")
+    for vid in ("v1", "v2"):
+        medium.join(vid, "h1", VEHICLE_LISTENS)  # no beacons
+    positions = {"v1": (0.0, 0.0), "v2": (0.0, 10.0)}
+    log = StepRadioLog()
+    first, second = _beacon(radio, 1), _beacon(radio, 2)
+    medium.transmit(1, [first], positions, log)
+    assert medium.in_flight == 0 and log.dropped == []  # no copy was even decided
+    medium.listen("v2", (*VEHICLE_LISTENS, "Beacon"))
+    medium.transmit(2, [second], positions, log)
+    assert medium.due(3, log) == {}  # the frame sent before it listened never comes
+    assert _received(medium.due(4, log)) == {"v2": [second]}
+    assert [(x.seq, rx) for x, rx, _ in log.delivered] == [(second.seq, "v2")]
+
+
+def test_a_narrowed_topic_takes_only_that_station_types_frames() -> None:
+    medium = _medium()
+    medium.join("all", "h1", ("Beacon",))
+    medium.join("evs", "h1", ("Beacon:ev", "SignalState"))
+    medium.join("deaf", "h2", ("Beacon:rsu",))
+    car, ev = Radio("car1", "car"), Radio("ev1", "ev")
+    log = StepRadioLog()
+    frames = [_beacon(car, 1), _beacon(ev, 1)]
+    medium.transmit(1, frames, {"car1": (0.0, 0.0), "ev1": (0.0, 5.0), "all": (0.0, 9.0),
+                                "evs": (0.0, 9.0), "deaf": (0.0, 9.0)}, log)
+    got = {rx: [x.sender_id for x in xs] for rx, xs in _received(medium.due(2, log)).items()}
+    assert got == {"all": ["car1", "ev1"], "evs": ["ev1"]}
+
+
+def test_who_else_listens_does_not_change_a_copys_fate() -> None:
+    def fates(listening: tuple[str, ...]) -> list[tuple[int, str]]:
+        medium = _medium(seed=9, loss=0.5)
+        for vid in ("v0", *listening):
+            medium.join(vid, "h1", ("Beacon",))
+        radio = Radio("v0", "car")
+        log = StepRadioLog()
+        for k in range(1, 40):
+            medium.transmit(k, [_beacon(radio, k)], {"v0": (0.0, 0.0)} | {
+                v: (0.0, 5.0) for v in listening}, log)
+            medium.due(k + 1, log)
+        return [(x.seq, why) for x, rx, why in log.dropped if rx == "v3"] + [
+            (x.seq, "delivered") for x, rx, _ in log.delivered if rx == "v3"]
+
+    alone, crowd = fates(("v3",)), fates(("v1", "v2", "v3", "v4"))
+    assert sorted(alone) == sorted(crowd)
+    assert {why for _, why in alone} == {"loss", "delivered"}
+
+
 def test_addressed_frames_reach_only_their_addressees() -> None:
     medium = _medium()
     for vid in ("v1", "v2", "v3"):

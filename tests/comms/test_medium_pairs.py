@@ -1,55 +1,107 @@
-"""The medium's vectorised pairing equals the plain one-pair-at-a-time rule on a random case."""
+"""The medium's columnar copies equal the plain one-copy-at-a-time rule on a random case."""
 
 from __future__ import annotations
 
 import random
+from dataclasses import dataclass, field
 
 from comms.channel import DELIVERED, DROP_REASONS, ChannelConfig, ChannelModel
 from comms.frames import Beacon, EvRequest, Frame, Reservation, SignalState
 from comms.keyed_random import id_hash
-from comms.medium import Medium, StepRadioLog
+from comms.medium import RECEIVER_LEFT, Medium, StepRadioLog
 from comms.radio import Radio
+from comms.wire import Delivery
 from tests import factories as f
 
 STEP = f.STEP_NS
 
 
-class PlainMedium(Medium):
-    """The rule written out pair by pair, each fate decided on its own."""
+class PlainMedium:
+    """The rule written out copy by copy, each fate decided on its own, one tuple per copy."""
 
-    def _transmit_group(self, k: int, frame_type: str, frames: list[Frame],
-                        positions: dict[str, tuple[float, float]], log: StepRadioLog) -> None:
+    def __init__(self, model: ChannelModel, step_ns: int) -> None:
+        self.model, self.step_ns = model, step_ns
+        self.listeners: dict[str, tuple[str, frozenset[str], tuple[float, float] | None]] = {}
+        self.pending: dict[int, list[tuple[int, str, int, str, Frame]]] = {}
+
+    def join(self, agent_id: str, host: str, listens: tuple[str, ...],
+             fixed_xy: tuple[float, float] | None = None) -> None:
+        self.listeners[agent_id] = (host, frozenset(listens), fixed_xy)
+
+    def leave(self, agent_id: str) -> None:
+        self.listeners.pop(agent_id, None)
+
+    def listen(self, agent_id: str, listens: tuple[str, ...]) -> None:
+        if agent_id in self.listeners:
+            host, _, fixed = self.listeners[agent_id]
+            self.listeners[agent_id] = (host, frozenset(listens), fixed)
+
+    def transmit(self, k: int, frames: list[Frame], positions: dict[str, tuple[float, float]],
+                 log: PlainLog) -> None:
+        frames = sorted(frames, key=lambda x: (type(x).__name__, x.sender_id, x.seq))
         for frame in frames:
-            for lst in self._listeners_of(frame_type):
-                xy = lst.fixed_xy or positions.get(lst.agent_id)
-                if xy is None or lst.agent_id == frame.sender_id:
+            frame_type = type(frame).__name__
+            for rx in sorted(self.listeners):
+                _, listens, fixed = self.listeners[rx]
+                xy = fixed or positions.get(rx)
+                topic = f"{frame_type}:{frame.station_type}"
+                if frame_type not in listens and topic not in listens:
                     continue
-                if frame.dest and lst.agent_id not in frame.dest:
+                if xy is None or rx == frame.sender_id:
+                    continue
+                if frame.dest and rx not in frame.dest:
                     continue
                 reason, arrival = self.model.fate(
                     frame_type, id_hash(frame.sender_id), frame.seq, frame.send_t_ns,
-                    (frame.pos_x_m, frame.pos_y_m), lst.hash, xy)
+                    (frame.pos_x_m, frame.pos_y_m), id_hash(rx), xy)
                 if reason != DROP_REASONS[DELIVERED]:
-                    log.dropped.append((frame, lst.agent_id, reason))
+                    log.dropped.append((frame, rx, reason))
                     continue
                 step = max(k + 1, -(-arrival // self.step_ns))
-                self._pending[step].append((arrival, frame.sender_id, frame.seq, lst.agent_id,
-                                            frame))
+                self.pending.setdefault(step, []).append(
+                    (arrival, frame.sender_id, frame.seq, rx, frame))
+
+    def due(self, k: int, log: PlainLog) -> dict[str, list[Delivery]]:
+        out: dict[str, list[Delivery]] = {}
+        for arrival, _, _, rx, frame in sorted(self.pending.pop(k, []), key=lambda p: p[:4]):
+            if rx not in self.listeners:
+                log.dropped.append((frame, rx, RECEIVER_LEFT))
+                continue
+            log.delivered.append((frame, rx, arrival))
+            mine = out.setdefault(self.listeners[rx][0], [])
+            if mine and mine[-1].frame is frame and mine[-1].arrival_t_ns == arrival:
+                mine[-1] = Delivery(arrival_t_ns=arrival, to=(*mine[-1].to, rx),
+                                    frame=frame)  # type: ignore[arg-type]
+            else:
+                mine.append(Delivery(arrival_t_ns=arrival, to=(rx,),
+                                     frame=frame))  # type: ignore[arg-type]
+        return out
 
 
-def _traffic(medium: Medium) -> tuple[list, list, list]:
+@dataclass
+class PlainLog:
+    delivered: list[tuple[Frame, str, int]] = field(default_factory=list)
+    dropped: list[tuple[Frame, str, str]] = field(default_factory=list)
+
+
+def _traffic(medium: Medium | PlainMedium) -> tuple[list, list, list]:
     rng = random.Random(5)
     model_ids = [f"v{i}" for i in range(16)]
-    listens = {v: tuple(rng.sample(["Beacon", "SignalState", "EvRequest", "Reservation"],
-                                   rng.randint(1, 4))) for v in model_ids}
+    topics = ["Beacon", "Beacon:ev", "SignalState", "SignalState:car", "EvRequest", "EvRequest:ev",
+              "Reservation"]
+    listens = {v: tuple(rng.sample(topics, rng.randint(1, 4))) for v in model_ids}
+    listens["v7"] = ("Beacon",)  # it leaves with copies on their way: receiver_left
     for i, v in enumerate(model_ids):
         medium.join(v, f"h{i % 3}", listens[v])
     medium.join("itc", "itc", ("Beacon", "EvRequest"), fixed_xy=(0.0, 0.0))
-    radios = {v: Radio(v, "car") for v in [*model_ids, "ghost"]}  # ghost: sends, never listens
+    # ghost: sends, never listens; v0..v3 are EVs (for the narrowed topics)
+    radios = {v: Radio(v, "ev" if v in ("v0", "v1", "v2", "v3") else "car")
+              for v in [*model_ids, "ghost"]}
     itc = Radio("itc", "rsu")
-    received, log = [], StepRadioLog()
+    received: list = []
+    log: StepRadioLog | PlainLog = StepRadioLog() if isinstance(medium, Medium) else PlainLog()
     for k in range(1, 16):
-        for host, deliveries in sorted(medium.due(k, log).items()):
+        for host, deliveries in sorted(medium.due(k, log).items()):  # type: ignore[arg-type]
             received += [(k, host, d.arrival_t_ns, d.to, d.frame.sender_id, d.frame.seq)
                          for d in deliveries]
         # Some vehicles are not in the network this step (no position).
@@ -75,7 +127,10 @@ def _traffic(medium: Medium) -> tuple[list, list, list]:
                                 valid_until_ns=0))
         if k == 8:
             medium.leave("v7")
-        medium.transmit(k, frames, positions, log)
+        if k in (4, 9):  # listen sets change during the run
+            for v in rng.sample([v for v in model_ids if v != "v7"], 5):
+                medium.listen(v, tuple(rng.sample(topics, rng.randint(0, 3))))
+        medium.transmit(k, frames, positions, log)  # type: ignore[arg-type]
     return received, log.delivered, log.dropped
 
 
