@@ -43,6 +43,15 @@ class VtlPicConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
     # has been heard for light_timeout_s + this (the other may not see it the same way).
     election_grace_s: float = 1.0
     neighbour_timeout_s: float = 1.0  # forget a neighbour not heard for this long
+    # A car takes the cars' beacons in only while its view can matter (docs/baselines.md):
+    # from this far before the zone (or twice neighbour_timeout_s of travel at its own
+    # speed, if farther; 20 m is 1.4 s at the 13.89 m/s limit, so its view is whole when
+    # it enters the zone) up to its stop line, while it leads, and for listen_after_s
+    # after it left the zone (a leader may still name it successor until its view of the
+    # car times out, neighbour_timeout_s, and the hand-over takes the latency to arrive).
+    listen_margin_m: float = 20.0
+    listen_after_s: float = 2.0
+    listen_all: bool = False  # take every beacon always (the rule off, to compare)
     ev_hold_max_s: float = 60.0  # an EV's green ends at the latest this long after its request
 
     def __post_init__(self) -> None:
@@ -50,7 +59,7 @@ class VtlPicConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
                      "neighbour_timeout_s", "ev_hold_max_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
-        for name in ("all_red_s", "election_grace_s"):
+        for name in ("all_red_s", "election_grace_s", "listen_margin_m", "listen_after_s"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
 

@@ -81,6 +81,7 @@ class VtlPicRole:
         self.cfg = cfg
         self.plan = LightPlan(jmap, cfg)
         self._edge_of_lane = {lane: ap.edge_id for ap in jmap.approaches for lane in ap.lane_ids}
+        self._zone_m = cfg.zone_m
         self.neighbours: dict[str, Beacon] = {}
         self.light: VirtualLight | None = None  # set while this car leads
         self.successor: str | None = None
@@ -91,11 +92,12 @@ class VtlPicRole:
         self._handed: SignalState | None = None  # a hand-over to this car, not yet taken
         self._last_light_ns = start_t_ns  # newest SignalState heard (or the car's start)
         self._last_spat_ns: int | None = None
+        self._last_in_zone_ns: int | None = None  # the newest step it was in the zone
 
     # -- listening ------------------------------------------------------------------
     def receive(self, frame: Frame) -> None:
         if isinstance(frame, Beacon):
-            self._beacon(frame)
+            self.beacon(frame)
         elif isinstance(frame, SignalState):
             self._signal(frame)
         elif isinstance(frame, EvRequest | EvClear):
@@ -110,18 +112,20 @@ class VtlPicRole:
                     self.evs.setdefault(frame.sender_id, _Ev(edge, frame.send_t_ns)).edge = edge
                     self._new_requests.append(frame)
 
-    def _beacon(self, b: Beacon) -> None:
-        known = self.neighbours.get(b.sender_id)
+    def beacon(self, b: Beacon) -> None:
+        """A neighbour's beacon: the bulk of what a car hears, so kept short."""
+        sender = b.sender_id
+        known = self.neighbours.get(sender)
         if known is not None and b.seq <= known.seq:
             return
         if b.station_type == "ev":
-            if b.sender_id in self.evs and b.dist_to_stop_m < 0:
-                self._ev_done(b.sender_id)  # its beacon shows it past the stop line
+            if sender in self.evs and b.dist_to_stop_m < 0:
+                self._ev_done(sender)  # its beacon shows it past the stop line
             return
-        if 0 <= b.dist_to_stop_m <= self.cfg.zone_m and b.lane_id in self._edge_of_lane:
-            self.neighbours[b.sender_id] = b
-        else:
-            self.neighbours.pop(b.sender_id, None)  # only the zone's cars take part
+        if 0 <= b.dist_to_stop_m <= self._zone_m and b.lane_id in self._edge_of_lane:
+            self.neighbours[sender] = b
+        elif known is not None:
+            del self.neighbours[sender]  # only the zone's cars take part
 
     def _signal(self, s: SignalState) -> None:
         if s.tls_id != self.plan.tls_id or s.sender_id == self.agent_id:
@@ -158,6 +162,21 @@ class VtlPicRole:
     def _in_zone(self, own: VehicleState) -> bool:
         return 0 <= own.dist_to_stop_m <= self.cfg.zone_m and own.lane_id in self._edge_of_lane
 
+    def wants_beacons(self, t_ns: int, own: VehicleState) -> bool:
+        """Whether the cars' beacons can matter from now on: its view is used only in the
+        zone and while leading, and must be whole by then (docs/baselines.md)."""
+        cfg = self.cfg
+        if cfg.listen_all or self.light is not None:
+            return True
+        if self._in_zone(own):
+            return True
+        if (self._last_in_zone_ns is not None
+                and t_ns - self._last_in_zone_ns <= _ns(cfg.listen_after_s)):
+            return True  # a hand-over naming it may still come
+        ahead_m = max(cfg.listen_margin_m, 2 * cfg.neighbour_timeout_s * own.speed_mps)
+        return (0 <= own.dist_to_stop_m <= cfg.zone_m + ahead_m
+                and own.lane_id in self._edge_of_lane)
+
     def first_ev(self) -> str | None:
         """The approach of the EV to serve: the first heard, ties by id."""
         if not self.evs:
@@ -167,6 +186,8 @@ class VtlPicRole:
 
     def step(self, t_ns: int, own: VehicleState, radio: Radio,
              logs: list[AgentLog]) -> list[Frame]:
+        if self._in_zone(own):
+            self._last_in_zone_ns = t_ns
         self._forget(t_ns)
         requests, self._new_requests = self._new_requests, []
         handed, self._handed = self._handed, None
@@ -253,15 +274,22 @@ class VtlPicVehicle(VehicleAgent):
     leader's last broadcast (itc/vtl_pic.py): it sends no speed commands of its own.
     """
 
-    listens: tuple[str, ...] = ("Beacon", "SignalState", "EvRequest", "EvClear")
+    # Always: the light and the EVs (an EV's beacon past the line ends its service);
+    # the cars' beacons only while they can matter (VtlPicRole.wants_beacons).
+    FAR: tuple[str, ...] = ("SignalState", "EvRequest", "EvClear", "Beacon:ev")
+    NEAR: tuple[str, ...] = ("SignalState", "EvRequest", "EvClear", "Beacon")
 
     def __init__(self, spawn: Spawn, config: VehicleAgentConfig, step_ns: int, spawn_k: int,
                  turns: dict[tuple[str, str], str], jmap: JunctionMap,
                  pic: VtlPicConfig) -> None:
         super().__init__(spawn, config, step_ns, spawn_k, turns)
         self.role = VtlPicRole(spawn.vehicle_id, jmap, pic, spawn_k * step_ns)
+        self.listens = self.NEAR  # until its first step says where it is
 
     def receive(self, frame: Frame) -> None:
+        if type(frame) is Beacon:  # most of the traffic; the plain vehicle ignores beacons
+            self.role.beacon(frame)
+            return
         super().receive(frame)
         self.role.receive(frame)
 
@@ -269,4 +297,6 @@ class VtlPicVehicle(VehicleAgent):
         out = super().step(step)
         if step.state is not None:
             out.frames += self.role.step(step.t_ns, step.state, self.radio, out.logs)
+            near = self.role.wants_beacons(step.t_ns, step.state)
+            self.listens = self.NEAR if near else self.FAR
         return out

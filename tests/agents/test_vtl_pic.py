@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 from agents.ev import EvAgent
+from agents.host import AgentHost
 from agents.vehicle import VehicleAgentConfig
 from agents.virtual_light import LightPlan, VirtualLight, VtlPicConfig
-from agents.vtl_pic import Candidate, VtlPicRole, elect, successor
+from agents.vtl_pic import Candidate, VtlPicRole, VtlPicVehicle, elect, successor
 from comms.agent import StepInput
 from comms.frames import EvAck, Frame, SignalState
 from comms.radio import Radio
-from comms.wire import AgentLog, VehicleState
+from comms.wire import AgentLog, Tick, VehicleState
 from tests import factories as f
 
 STEP = f.STEP_NS
@@ -232,3 +233,62 @@ def test_ev_repeats_requests_until_the_leaders_ack_arrives() -> None:
         in_flight = [] if lost else [a for a in leader.step(t, *reqs) if isinstance(a, EvAck)]
     assert requests_at == [0, 5, 10, 15]  # the request at 15 is acked, then silence
     assert ev.acked
+
+
+# -- listening ---------------------------------------------------------------------
+
+
+def _vehicle(vid: str = "a") -> VtlPicVehicle:
+    return VtlPicVehicle(f.spawn(vid, route=("E_in", "W_out")), VehicleAgentConfig(), STEP, 0,
+                         f.turns_of(JMAP), JMAP, CFG)
+
+
+def test_a_car_listens_to_beacons_only_near_the_zone_before_its_line_or_while_leading() -> None:
+    car = _vehicle()
+    listens = {}
+    # zone 140 m + 20 m margin: from 160 m to the line; past it (-1) for 2 s more.
+    for k, dist in [(1, 300.0), (2, 161.0), (3, 160.0), (4, 100.0), (5, 0.0), (6, -1.0),
+                    (25, -1.0), (26, -1.0)]:
+        car.step(StepInput(k, k * STEP, _state("a", "E_in", dist), ()))
+        listens[k] = "Beacon" in car.listens
+        # always: the light, the EVs' requests and clears, and the EVs' beacons
+        assert {"SignalState", "EvRequest", "EvClear"} <= set(car.listens)
+        assert listens[k] or "Beacon:ev" in car.listens
+    assert listens == {1: False, 2: False, 3: True, 4: True, 5: True, 6: True, 25: True,
+                       26: False}
+    # A leader past the line keeps listening until its successor takes over.
+    car.role.light = VirtualLight.fresh(PLAN, 0, "NS")
+    car.step(StepInput(40, 40 * STEP, _state("a", "E_in", -1.0),
+                       (_beacon("b", "N_in", 50.0, 39 * STEP),)))
+    assert car.role.successor == "b" and "Beacon" in car.listens
+
+
+def test_a_fast_car_listens_from_farther_out() -> None:
+    car = _vehicle()
+    fast = f.state("a", lane_id="E_in_0", dist_to_stop_m=165.0, speed_mps=15.0)
+    car.step(StepInput(1, STEP, fast, ()))
+    assert "Beacon" in car.listens  # 2 x 1 s x 15 m/s = 30 m ahead of the zone
+
+
+def test_a_far_car_still_ends_an_evs_service_on_its_beacon() -> None:
+    car = _vehicle()
+    car.step(StepInput(1, STEP, _state("a", "E_in", 300.0), ()))
+    assert "Beacon" not in car.listens
+    assert "Beacon:ev" in car.listens
+    car.step(StepInput(2, 2 * STEP, _state("a", "E_in", 299.0), (f.ev_request("ev1", t_ns=STEP),)))
+    assert "ev1" in car.role.evs
+    past = f.beacon("ev1", seq=5, t_ns=2 * STEP, station="ev", dist_to_stop_m=-1.0)
+    car.step(StepInput(3, 3 * STEP, _state("a", "E_in", 298.0), (past,)))
+    assert "ev1" not in car.role.evs
+
+
+def test_the_host_reports_a_changed_listen_set_once() -> None:
+    car = _vehicle()
+    host = AgentHost("h1", lambda spawn, k: car)
+    far, near = _state("a", "E_in", 250.0), _state("a", "E_in", 150.0)
+    first = host.handle(Tick(k=1, t_ns=STEP, spawned=(f.spawn("a"),), states=(far,)))
+    assert [j.listens for j in first.joined] == [VtlPicVehicle.FAR] and first.listening == ()
+    assert host.handle(Tick(k=2, t_ns=2 * STEP, states=(far,))).listening == ()
+    third = host.handle(Tick(k=3, t_ns=3 * STEP, states=(near,)))
+    assert [(c.agent_id, c.listens) for c in third.listening] == [("a", VtlPicVehicle.NEAR)]
+    assert host.handle(Tick(k=4, t_ns=4 * STEP, states=(near,))).listening == ()

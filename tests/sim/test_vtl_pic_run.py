@@ -5,17 +5,17 @@ from __future__ import annotations
 from collections import Counter
 from collections.abc import Callable
 
+import msgspec
 import pytest
 
 from comms.frames import SignalState
 from logs.reader import iter_records
-from tests.sim.conftest import CliRun
+from tests.sim.conftest import CliRun, comparable
 
 pytestmark = pytest.mark.slow
 
 EV_PHASES_FROM = 6  # phases 3 x 2 + ...: a green of one approach alone (an EV's)
-# Every car hears every beacon under vtl-pic (N^2 copies): the short profile is far too
-# slow for CI, so the EV comparison runs on the smoke ramp with 10 % EVs and a drain.
+# The EV comparison runs on the smoke ramp with 10 % EVs and a drain: short enough for CI.
 MANY_EVS = ("--set", "demand.ev_share=0.1", "--set", "drain_s=40")
 
 
@@ -58,3 +58,43 @@ def test_vtl_pic_ev_waits_less_than_fixed_and_not_without_requests(
     assert kinds["EvRequest"] > 0 and kinds["EvAck"] == 0
     assert max(phases) < EV_PHASES_FROM
     assert deaf.summary["mean_wait_s_ev"] > pic.summary["mean_wait_s_ev"]
+
+
+def test_vtl_pic_in_separate_processes_gives_the_same_run(
+        smoke_run: Callable[..., CliRun]) -> None:
+    """Listen sets change every step under vtl-pic; they travel in each host's Done."""
+    args = ("--controller", "vtl-pic", *MANY_EVS, "--set", "vehicle_hosts=2")
+    one = smoke_run(*args)
+    procs = smoke_run(*args, "--layout", "procs")
+    assert comparable(procs.summary) == comparable(one.summary)
+    assert one.summary["collisions"] == 0 and one.summary["evs"] > 0
+
+
+MOTION = ("/v2x/tx", "/cmd", "/sim/ground_truth", "/sim/light", "/sim/collisions")
+
+
+def _motion(run: CliRun) -> list[tuple[str, int, bytes]]:
+    """Every frame transmitted, command, light and ground-truth record, encoded, in order."""
+    return [(topic, t_ns, msgspec.json.encode(record))
+            for topic, record, t_ns in iter_records(run.mcap) if topic in MOTION]
+
+
+def test_listening_less_changes_nothing_a_car_does(smoke_run: Callable[..., CliRun]) -> None:
+    """The listen rule against every car taking every beacon: same frames, same motion."""
+    rule = smoke_run("--controller", "vtl-pic", *MANY_EVS)
+    everything = smoke_run("--controller", "vtl-pic", *MANY_EVS,
+                           "--set", "agents.vtl_pic.listen_all=true")
+    assert _motion(rule) == _motion(everything)
+    # Only the copies decided for cars that do not listen go: what is received changes.
+    radio = ("frames_delivered", "frames_dropped", "radio")
+
+    def same(summary: dict) -> dict:
+        out = {k: v for k, v in comparable(summary).items() if k not in radio}
+        out["segments"] = [{k: v for k, v in seg.items() if k not in radio}
+                           for seg in out["segments"]]
+        return out
+
+    assert same(rule.summary) == same(everything.summary)
+    assert rule.summary["frames_sent"] == everything.summary["frames_sent"]
+    assert rule.summary["frames_delivered"] < 0.9 * everything.summary["frames_delivered"]
+    assert rule.summary["collisions"] == 0 and rule.summary["evs"] > 0
