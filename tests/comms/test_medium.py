@@ -160,22 +160,33 @@ def test_a_narrowed_topic_takes_only_that_station_types_frames() -> None:
 
 
 def test_who_else_listens_does_not_change_a_copys_fate() -> None:
-    def fates(listening: tuple[str, ...]) -> list[tuple[int, str]]:
-        medium = _medium(seed=9, loss=0.5)
-        for vid in ("v0", *listening):
-            medium.join(vid, "h1", ("Beacon",))
-        radio = Radio("v0", "car")
+    def fates(listening: tuple[str, ...], topic: str = "Beacon",
+              churn: bool = False) -> list[tuple[int, str]]:
+        medium = _medium(seed=9, loss=0.5, jitter_ms=80.0)
+        medium.join("v0", "h1", ("Beacon",))
+        for vid in listening:
+            medium.join(vid, "h1", (topic,) if vid == "v3" else ("Beacon",))
+        radio = Radio("v0", "ev")
         log = StepRadioLog()
         for k in range(1, 40):
+            if churn:  # the others start and stop listening as they go
+                for i, vid in enumerate(v for v in listening if v != "v3"):
+                    medium.listen(vid, ("Beacon",) if (k + i) % 3 else ())
             medium.transmit(k, [_beacon(radio, k)], {"v0": (0.0, 0.0)} | {
                 v: (0.0, 5.0) for v in listening}, log)
             medium.due(k + 1, log)
+        for k in range(40, 45):
+            medium.due(k, log)
         return [(x.seq, why) for x, rx, why in log.dropped if rx == "v3"] + [
-            (x.seq, "delivered") for x, rx, _ in log.delivered if rx == "v3"]
+            (x.seq, f"at {arrival}") for x, rx, arrival in log.delivered if rx == "v3"]
 
-    alone, crowd = fates(("v3",)), fates(("v1", "v2", "v3", "v4"))
-    assert sorted(alone) == sorted(crowd)
-    assert {why for _, why in alone} == {"loss", "delivered"}
+    alone = fates(("v3",))
+    crowd = fates(("v1", "v2", "v3", "v4"))
+    churning = fates(("v1", "v2", "v3", "v4"), churn=True)
+    narrowed = fates(("v1", "v3"), topic="Beacon:ev")
+    assert sorted(alone) == sorted(crowd) == sorted(churning) == sorted(narrowed)
+    assert len(alone) == 39 and "loss" in {why for _, why in alone}
+    assert len({why for _, why in alone}) > 5  # jitter: many arrival times
 
 
 def test_addressed_frames_reach_only_their_addressees() -> None:
