@@ -273,7 +273,7 @@ def test_sweep_run_again_skips_everything(mini: SweepResult,
 
 
 KILLER = """\
-import io, json, os, signal, sys, threading
+import io, json, os, signal, sys, threading, time
 from pathlib import Path
 
 from sim.sweep import worker_main
@@ -283,8 +283,10 @@ cfg = json.loads(text)
 marker = Path(sys.argv[-1]) / f"killed-seed{cfg['seed']}"
 if cfg["seed"] == 2 or (cfg["seed"] == 3 and not marker.exists()):
     marker.write_text("")
-    # killed in the middle of its run (a smoke run takes a few seconds)
+    # killed in the middle of its work, whatever the machine's speed (a smoke run can
+    # end within a second on an idle machine: this one never ends by itself)
     threading.Timer(1.0, os.kill, (os.getpid(), signal.SIGKILL)).start()
+    time.sleep(60)
 sys.stdin = io.StringIO(text)
 sys.exit(worker_main(sys.argv[1:]))
 """
