@@ -59,6 +59,11 @@ FIGURES = (
     MetricFigure("mean_queue_veh", "queue.png", "Mean queue length", "vehicles"),
     MetricFigure("throughput_pcu_ln_h", "throughput.png", "Throughput", "pcu/lane/h"),
 )
+# Table only: how many vehicles got into the network. Every controller gets the same
+# demand for a seed, so fewer means vehicles held outside it, whose wait the waiting
+# times do not count (docs/metrics.md).
+ENTERED = MetricFigure("departed", "", "Vehicles entered", "per segment")
+COLUMNS = (*FIGURES, ENTERED)
 
 
 def t95(n: int) -> float:
@@ -113,7 +118,7 @@ def aggregate(table: pd.DataFrame) -> pd.DataFrame:
     """Per series and volume: for each figure's metric its mean over seeds, the half-width
     of its 95 % confidence interval and the number of seeds it is over."""
     series = series_columns(table)
-    metrics = [f.column for f in FIGURES if f.column in table.columns]
+    metrics = [f.column for f in COLUMNS if f.column in table.columns]
     per_run = (table.groupby(["run_name", *series, "seed", VOLUME], dropna=False)[metrics]
                .mean().reset_index())
     rows = []
@@ -248,7 +253,8 @@ def plot_queue_over_time(sweep_dir: Path, table: pd.DataFrame, path: Path) -> in
         half = np.array([t95(int(k)) for k in n]) * seeds.std(axis=1, ddof=1).to_numpy() / (
             np.sqrt(np.maximum(n, 1)))
         (line,) = ax.plot(seeds.index, mean, label=series_label(key, series), linewidth=1.2)
-        ax.fill_between(seeds.index, mean - np.nan_to_num(half), mean + np.nan_to_num(half),
+        ax.fill_between(seeds.index, np.maximum(mean - np.nan_to_num(half), 0.0),
+                        mean + np.nan_to_num(half),  # a queue is never negative
                         color=line.get_color(), alpha=0.2, linewidth=0)
         drawn += len(frames)
     if boundaries is not None:
@@ -280,7 +286,7 @@ def fmt_cell(mean: float, ci: float) -> str:
 
 
 def markdown_table(agg: pd.DataFrame, series: list[str]) -> str:
-    metrics = [f for f in FIGURES if f"{f.column}_mean" in agg.columns]
+    metrics = [f for f in COLUMNS if f"{f.column}_mean" in agg.columns]
     head = [*series, "pcu/lane/h", "seeds", *(f"{f.title} ({f.unit})" for f in metrics)]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for _, row in agg.iterrows():
@@ -324,7 +330,9 @@ def make_report(sweep_dir: Path, out_dir: Path | None = None, timeseries: bool =
         f"{runs} runs from `{sweep_dir}`; lines: {', '.join(series)}; seeds "
         f"{', '.join(map(str, seeds))}. Each cell is the mean over seeds ± the half-width "
         "of its 95 % confidence interval (Student's t); a run's segments of equal volume are "
-        "averaged first. Definitions: docs/metrics.md.",
+        "averaged first. Definitions: docs/metrics.md. Every controller gets the same "
+        "demand for a seed: where fewer vehicles entered, the others were held outside the "
+        "network, and their wait is not in the waiting times.",
         "",
         markdown_table(agg, series),
         "",

@@ -132,6 +132,9 @@ def test_report_makes_its_figures_and_its_table_matches_the_results(
         per_seed = mine.groupby("seed").throughput_pcu_ln_h.mean()
         mean = row["Throughput (pcu/lane/h)"].split(" ± ")[0]
         assert float(mean) == pytest.approx(per_seed.mean(), abs=0.006)
+        per_seed = mine.groupby("seed").departed.mean()  # vehicles that got in
+        mean = row["Vehicles entered (per segment)"].split(" ± ")[0]
+        assert float(mean) == pytest.approx(per_seed.mean(), abs=0.006) and float(mean) > 0
 
 
 @pytest.mark.slow
