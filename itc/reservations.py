@@ -87,18 +87,23 @@ class ReservationTable:
 
     # -- blocks -----------------------------------------------------------------------
     def blocks(self, exclude: str | None = None,
-               ignore_current: frozenset[str] = frozenset()) -> list[Slot]:
-        """Binding slots, without the platoon `exclude` and the current slots in ignore."""
+               ignore_current: frozenset[str] = frozenset(),
+               ignore_held: bool = False) -> list[Slot]:
+        """Binding slots, without the platoon `exclude` and the current slots in ignore;
+        with ignore_held, the held slots of the platoons in ignore go too (for a wish,
+        never for a grant: a held slot may still be driven on)."""
         out = [s for pid, s in self.current.items()
                if pid != exclude and pid not in ignore_current]
-        out += [s for pid, s in self.held if pid != exclude]
+        out += [s for pid, s in self.held
+                if pid != exclude and not (ignore_held and pid in ignore_current)]
         return out
 
     def conflict_shift(self, slot: Slot, exclude: str,
                        ignore_current: frozenset[str] = frozenset(),
-                       extra: list[Slot] | tuple[Slot, ...] = ()) -> int:
+                       extra: list[Slot] | tuple[Slot, ...] = (),
+                       ignore_held: bool = False) -> int:
         """The largest shift needed to clear every binding block (0: the slot is free)."""
-        blocks = self.blocks(exclude, ignore_current) + list(extra)
+        blocks = self.blocks(exclude, ignore_current, ignore_held) + list(extra)
         return max((self.shift_needed(slot, b) for b in blocks), default=0)
 
     # -- bookkeeping ------------------------------------------------------------------

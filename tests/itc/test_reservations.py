@@ -182,3 +182,14 @@ def test_expire_drops_held_blocks_after_their_clear_time() -> None:
 def test_member_time() -> None:
     slot = Slot(N_STRAIGHT, 10 * S, 13 * S, 16 * S, _ns(1.5), 1, ("a", "b", "c"))
     assert [slot.member_time_ns(v) for v in "abc"] == [10 * S, _ns(11.5), 13 * S]
+
+
+def test_ignore_held_drops_the_held_slots_of_the_ignored_only() -> None:
+    table = _table()
+    table.grant("p_e", _slot(E_STRAIGHT, 10.0, revision=1))
+    table.grant("p_e", _slot(E_STRAIGHT, 30.0, revision=2))  # rev 1 is now held
+    table.grant("p_w", _slot(E_STRAIGHT, 50.0, revision=3))
+    table.grant("p_w", _slot(E_STRAIGHT, 70.0, revision=4))  # rev 3 is now held
+    wish = frozenset({"p_e"})
+    assert table.conflict_shift(_slot(N_STRAIGHT, 10.0), "me", wish, ignore_held=True) == 0
+    assert table.conflict_shift(_slot(N_STRAIGHT, 50.0), "me", wish, ignore_held=True) > 0
