@@ -37,10 +37,6 @@ from itc.view import ItcView
 NS_PER_S = 1_000_000_000
 _EPS_S = 0.1  # smallest time-to-arrival used to derive a speed
 _MOVE_EARLIER_S = 0.5  # an EV slot is moved earlier only for a gain of at least this
-# A platoon moved out of an EV path's ideal slot keeps this much more away from it: the
-# ideal slides a little every step while the EV is held up, and without the margin the
-# platoon would be moved again at every step.
-_EV_MARGIN_S = 1.0
 _VEHICLE_LENGTH_M = 5.0  # assumed when the crossed vehicle's beacon is no longer at hand
 
 
@@ -415,9 +411,6 @@ class VtlEvController:
         for p in ev_path:
             ideal.append(self._find_slot(p, tracks, t_ns, ideal, yielding))
         # 2. The others: new, changed, missed, or in the way of an EV path.
-        m = _ns(_EV_MARGIN_S)
-        wide = [replace(x, arrive_ns=x.arrive_ns - m, last_arrive_ns=x.last_arrive_ns + m,
-                        clear_ns=x.clear_ns + m) for x in ideal]
         for p in others:
             slot = current.get(p.platoon_id)
             if slot is None and not self._within_horizon(p, tracks):
@@ -425,9 +418,9 @@ class VtlEvController:
             if (slot is None or p.platoon_id in missed or self._overlaps(slot, ideal)
                     or self._behind_order(p, slot, tracks)
                     or self.table.conflict_shift(slot, p.platoon_id) > 0):  # a block grew
-                self._grant(p, self._find_slot(p, tracks, t_ns, wide))
+                self._grant(p, self._find_slot(p, tracks, t_ns, ideal))
             elif p.changed:
-                self._replan(p, tracks, t_ns, wide, keep_time=True)
+                self._replan(p, tracks, t_ns, ideal, keep_time=True)
             p.changed = False
         # 3. The EV paths: the earliest slot that is safe now, moved earlier as the
         #    slots the others gave up are confirmed away.

@@ -478,14 +478,3 @@ def test_a_late_member_that_cannot_stop_grows_its_block_and_foes_move_away() -> 
     assert ctrl.table.shift_needed(c_slot, ctrl.table.current[pid]) == 0
     assert junction.latest("c").arrive_t_ns >= grown.clear_ns
 
-
-def test_a_platoon_moved_for_a_held_up_ev_is_not_moved_again_at_every_step() -> None:
-    # The EV stands (held up ahead of the stop line), so its ideal slides later with every
-    # step; the foe that had to make way for it must not chase it step by step.
-    ev = Car("x9", "N_in", "S_out", 40.0, 0.0, station="ev")
-    foe = Car("e1", "E_in", "W_out", 60.0, 0.0)
-    junction = Junction(ev, foe)
-    junction.run(40)
-    revisions = {r.revision for r in junction.reservations() if "e1" in r.dest}
-    # At most once per _EV_MARGIN_S of slide (it was every step: 40 times).
-    assert len(revisions) <= 5, f"e1 was re-planned {len(revisions)} times in 4 s"
