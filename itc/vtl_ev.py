@@ -219,12 +219,16 @@ class VtlEvController:
                 missed.add(pid)
         return missed
 
+    def _reach_s(self, track: Track) -> float:
+        """Soonest the vehicle can be at the stop line, from its beacon (planner's limits)."""
+        return kin.earliest_arrival(track.dist_m, track.speed_mps, self.cfg.plan_accel_mps2,
+                                    self.cfg.plan_max_speed_mps)
+
     def _late(self, track: Track, due_ns: int, t_ns: int) -> bool:
         """The vehicle cannot be at the line within the late tolerance of its time any more:
         it is past it, or even full acceleration from its state now would not make it."""
         cfg = self.cfg
-        reach = kin.earliest_arrival(track.dist_m, track.speed_mps, cfg.plan_accel_mps2,
-                                     cfg.plan_max_speed_mps)
+        reach = self._reach_s(track)
         return t_ns + _ns(reach) > due_ns + _ns(cfg.late_tolerance_s)
 
     def _detach_late_members(self, tracks: dict[str, Track], t_ns: int) -> None:
@@ -264,8 +268,7 @@ class VtlEvController:
                         or kin.can_stop(tr.dist_m, tr.speed_mps, cfg.plan_decel_mps2)
                         or not self._late(tr, slot.member_time_ns(vid), t_ns)):
                     continue
-                reach = kin.earliest_arrival(tr.dist_m, tr.speed_mps, cfg.plan_accel_mps2,
-                                             cfg.plan_max_speed_mps)
+                reach = self._reach_s(tr)
                 at_line = t_ns + _ns(reach)
                 slow = min(grown.slow_mps, tr.speed_mps)
                 path_m = self.jmap.movements[slot.movement].length_m + tr.length_m
@@ -285,8 +288,7 @@ class VtlEvController:
         earliest_s = 0.0
         for j, vid in enumerate(platoon.members):
             tr = tracks[vid]
-            reach = kin.earliest_arrival(tr.dist_m, tr.speed_mps, cfg.plan_accel_mps2,
-                                         cfg.plan_max_speed_mps)
+            reach = self._reach_s(tr)
             earliest_s = max(earliest_s, reach + cfg.plan_slack_s - j * h)
         start = t_ns + _ns(earliest_s)
         ahead = self.book.lane_predecessor(platoon, tracks)
@@ -340,8 +342,7 @@ class VtlEvController:
         h_ns = _ns(cfg.member_headway_s)
         for j, vid in enumerate(members):
             tr = tracks[vid]
-            reach = kin.earliest_arrival(tr.dist_m, tr.speed_mps, cfg.plan_accel_mps2,
-                                         cfg.plan_max_speed_mps)
+            reach = self._reach_s(tr)
             if t_ns + _ns(reach + cfg.plan_slack_s) > arrive_ns + j * h_ns:
                 return None
         ahead = self.book.lane_predecessor(platoon, tracks)
@@ -376,12 +377,8 @@ class VtlEvController:
 
     def _ev_paths(self, tracks: dict[str, Track]) -> list[Platoon]:
         """Platoons holding an active EV and those ahead of it on its lane, EVs by arrival."""
-        cfg = self.cfg
         evs = sorted((tr for vid, tr in tracks.items() if vid in self._evs),
-                     key=lambda tr: (kin.earliest_arrival(tr.dist_m, tr.speed_mps,
-                                                          cfg.plan_accel_mps2,
-                                                          cfg.plan_max_speed_mps),
-                                     tr.vehicle_id))
+                     key=lambda tr: (self._reach_s(tr), tr.vehicle_id))
         path: list[Platoon] = []
         for ev in evs:
             own = self.book.platoon_of(ev.vehicle_id)
@@ -436,11 +433,7 @@ class VtlEvController:
 
     def _within_horizon(self, platoon: Platoon, tracks: dict[str, Track]) -> bool:
         """A platoon gets its first slot once its leader could reach the line this soon."""
-        cfg = self.cfg
-        leader = tracks[platoon.leader]
-        reach = kin.earliest_arrival(leader.dist_m, leader.speed_mps, cfg.plan_accel_mps2,
-                                     cfg.plan_max_speed_mps)
-        return reach <= cfg.grant_horizon_s
+        return self._reach_s(tracks[platoon.leader]) <= self.cfg.grant_horizon_s
 
     def _behind_order(self, platoon: Platoon, slot: Slot, tracks: dict[str, Track]) -> bool:
         """The platoon ahead on the lane was moved: this slot now breaks the lane order."""
