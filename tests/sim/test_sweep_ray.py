@@ -48,7 +48,7 @@ seed = [1, 2]
 # A worker that notes the process that started it (a Ray worker is titled ray::<task>),
 # and is killed in the middle of its run: seed 2 always, seed 3 on its first attempt.
 KILLER = """\
-import io, json, os, signal, sys, threading
+import io, json, os, signal, sys, threading, time
 from pathlib import Path
 
 from sim.sweep import worker_main
@@ -62,6 +62,7 @@ marker = out / f"killed-seed{cfg['seed']}"
 if cfg["seed"] == 2 or not marker.exists():
     marker.write_text("")
     threading.Timer(1.0, os.kill, (os.getpid(), signal.SIGKILL)).start()
+    time.sleep(60)  # killed in the middle of its work, however fast a run would be
 sys.stdin = io.StringIO(text)
 sys.exit(worker_main(sys.argv[1:]))
 """
