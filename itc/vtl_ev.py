@@ -354,15 +354,6 @@ class VtlEvController:
             return None
         return slot
 
-    def _still_fits(self, platoon: Platoon, newcomers: list[str], tracks: dict[str, Track],
-                    t_ns: int) -> bool:
-        """A join or merge is allowed when the platoon's granted slot can take the newcomers."""
-        slot = self.table.current.get(platoon.platoon_id)
-        if slot is None:
-            return True
-        members = platoon.members + newcomers
-        return self._fit(platoon, members, slot.arrive_ns, tracks, t_ns, []) is not None
-
     def _replan(self, platoon: Platoon, tracks: dict[str, Track], t_ns: int,
                 extra: list[Slot], keep_time: bool) -> None:
         """Keep the leader's time when the new membership still fits it; else the earliest."""
