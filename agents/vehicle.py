@@ -12,7 +12,7 @@ import msgspec
 from agents.virtual_light import VtlPicConfig
 from comms.agent import StepInput, StepOutput
 from comms.frames import Beacon, Frame, Reservation, SignalState, StationType
-from comms.kinematics import latest_speed, stop_speed, time_to_cover
+from comms.kinematics import latest_speed_to_line, stop_speed, time_to_line
 from comms.radio import Radio
 from comms.wire import AgentLog, SetSpeed, SetSpeedMode, Spawn, VehicleState
 
@@ -38,6 +38,9 @@ class VehicleAgentConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unkno
     # An early vehicle keeps to the highest speed from which accelerating at this rate
     # would still not reach the line before its time (SUMO passenger default accel).
     go_accel_mps2: float = 2.6
+    # SUMO brakes a turning vehicle to its turn's lower speed limit before the line at the
+    # type's decel (passenger default): its arrival is timed with that braking.
+    turn_decel_mps2: float = 4.5
     # SUMO speed mode while approaching it: 55 = 31 (safe speed, accel/decel limits, red
     # light) without bit 3 (right of way at intersections) and with bit 5 (disregard right
     # of way inside the junction): SUMO arbitrates nothing, collisions show.
@@ -54,7 +57,8 @@ class VehicleAgentConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unkno
             raise ValueError(f"ev_request_dist_m must be > 0, got {self.ev_request_dist_m}")
         if self.ev_clear_repeats < 1:
             raise ValueError(f"ev_clear_repeats must be >= 1, got {self.ev_clear_repeats}")
-        for name in ("failsafe_decel_mps2", "speed_cap_mps", "go_accel_mps2"):
+        for name in ("failsafe_decel_mps2", "speed_cap_mps", "go_accel_mps2",
+                     "turn_decel_mps2"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         if self.stop_margin_m < 0:
@@ -77,13 +81,17 @@ class VehicleAgent:
         spawn_k: int,
         turns: dict[tuple[str, str], str],
         reservation_required: bool = False,
+        line_speeds: dict[tuple[str, str], float] | None = None,
     ) -> None:
-        """reservation_required: the junction is unsignalled; cross only on a reservation."""
+        """reservation_required: the junction is unsignalled; cross only on a reservation.
+        turns, line_speeds: the junction's map, per (inbound edge, outbound edge): the turn,
+        and the speed limit of its path through the junction (0 or none: the approach's)."""
         self.agent_id = spawn.vehicle_id
         self.spawn = spawn
         self.config = config
         self.radio = Radio(spawn.vehicle_id, self.station_type)
         self._turns = turns
+        self._line_speeds = line_speeds or {}
         self._step_ns = step_ns
         self._beacon_every = every_n_steps(1.0 / config.beacon_hz, step_ns)
         self._beacon_phase = spawn_k % self._beacon_every
@@ -92,6 +100,7 @@ class VehicleAgent:
         self._commanded_speed_mps = -1.0  # -1: SUMO drives (its default)
         self._intent_lane = ""
         self._intent_value = ("", "")
+        self._line_speed_mps = 0.0  # of the movement ahead (0: the approach's limit)
         self.reservation_required = reservation_required
         self._speed_mode_sent = False
         self._in_failsafe = False
@@ -161,7 +170,9 @@ class VehicleAgent:
             if step.t_ns <= my_t + res.late_tolerance_ns:
                 self._in_failsafe = False
                 self._failsafe_counted = False
-                return self._arrival_speed(d, state.speed_mps, (my_t - step.t_ns) / NS_PER_S)
+                self._intent(state.lane_id)  # brings the movement ahead, its line speed, up to date
+                return self._arrival_speed(d, state.speed_mps, (my_t - step.t_ns) / NS_PER_S,
+                                           self._line_speed_mps)
             if self._committed or (not self._in_failsafe and stop_speed(
                     d - cfg.stop_margin_m, cfg.failsafe_decel_mps2) < state.speed_mps):
                 # Fell late while on the plan, and can no longer stop before the line:
@@ -172,18 +183,20 @@ class VehicleAgent:
                 return cfg.speed_cap_mps
         return self._failsafe_speed(step, state, d, out)
 
-    def _arrival_speed(self, d: float, v: float, to_go_s: float) -> float:
+    def _arrival_speed(self, d: float, v: float, to_go_s: float, line_speed: float) -> float:
         """Speed now so as to reach the line at the reserved time, never before it.
 
-        The highest speed from which even full acceleration (go_accel up to the cap) does
-        not reach the line before the reserved time: early vehicles slow down or wait,
-        then accelerate, and so cross at speed; a late one goes at the cap.
+        The highest speed from which even full acceleration (go_accel up to the cap, then
+        SUMO's braking for a turn's lower `line_speed`) does not reach the line before
+        the reserved time: early vehicles slow down or wait, then accelerate, and so cross
+        at speed; a late one goes at the cap.
         """
         cfg = self.config
-        a, cap = cfg.go_accel_mps2, cfg.speed_cap_mps
-        if to_go_s <= time_to_cover(d, v, a, cap):
+        a, cap, b = cfg.go_accel_mps2, cfg.speed_cap_mps, cfg.turn_decel_mps2
+        at_line = line_speed if 0 < line_speed < cap else cap
+        if to_go_s <= time_to_line(d, v, a, cap, at_line, b):
             return cap
-        return latest_speed(d, to_go_s, a, cap)
+        return latest_speed_to_line(d, to_go_s, a, cap, at_line, b)
 
     def _failsafe_speed(self, step: StepInput, state: VehicleState, d: float,
                         out: StepOutput) -> float:
@@ -214,6 +227,7 @@ class VehicleAgent:
                 next_edge = route[route.index(edge) + 1]
             self._intent_lane = lane_id
             self._intent_value = (next_edge, self._turns.get((edge, next_edge), ""))
+            self._line_speed_mps = self._line_speeds.get((edge, next_edge), 0.0)
         return self._intent_value
 
     def beacon(self, t_ns: int, state: VehicleState) -> Beacon:

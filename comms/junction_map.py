@@ -24,6 +24,9 @@ class Movement(msgspec.Struct, frozen=True, kw_only=True):
     via_lane: str  # SUMO internal lane id of the first internal lane ("" when none)
     turn: str  # SUMO link direction: "s" straight, "l" left, "r" right, "t" U-turn, ...
     length_m: float  # length of the path inside the junction
+    # Lowest speed limit of the path's internal lanes: SUMO slows a turning vehicle to
+    # it before the stop line (0: not known, the approach's limit is assumed).
+    speed_mps: float = 0.0
     foes: tuple[int, ...]  # indices of movements whose paths cross or merge with this one
     # Centre line of the path inside the junction, from the stop line on (network coords).
     shape: tuple[tuple[float, float], ...] = ()

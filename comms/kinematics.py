@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import math
 
+_BISECT_STEPS = 16  # speeds to within vmax / 65536 (0.0002 m/s at 50 km/h)
+
 
 def time_to_cover(distance_m: float, v0_mps: float, accel_mps2: float, vmax_mps: float) -> float:
     """Time to cover a distance from speed v0, accelerating at `accel` up to vmax."""
@@ -59,3 +61,63 @@ def latest_speed(distance_m: float, to_go_s: float, accel_mps2: float, vmax_mps:
     if v + accel_mps2 * to_go_s > vmax_mps:  # it would reach vmax on the way
         v = vmax_mps - math.sqrt(2.0 * accel_mps2 * (vmax_mps * to_go_s - distance_m))
     return min(max(v, 0.0), vmax_mps)
+
+
+def time_to_line(distance_m: float, v0_mps: float, accel_mps2: float, vmax_mps: float,
+                 line_speed_mps: float, decel_mps2: float) -> float:
+    """Soonest the vehicle covers the distance when it may be at most at line_speed at its end.
+
+    A turn's internal lanes are slower than the approach: a vehicle going all out
+    accelerates towards vmax and brakes at `decel` so as to be at line_speed at the stop
+    line, as SUMO's car following does. Without a lower line speed this is time_to_cover.
+    A vehicle too fast to slow down in time brakes at `decel` all the way (and crosses
+    faster than line_speed).
+    """
+    if line_speed_mps >= vmax_mps:
+        return time_to_cover(distance_m, v0_mps, accel_mps2, vmax_mps)
+    if distance_m <= 0:
+        return 0.0
+    v0 = min(max(v0_mps, 0.0), vmax_mps)
+    vl, a, b = line_speed_mps, accel_mps2, decel_mps2
+    if v0 >= vl and (v0 * v0 - vl * vl) / (2.0 * b) >= distance_m:
+        v_end = math.sqrt(max(v0 * v0 - 2.0 * b * distance_m, 0.0))
+        return (v0 - v_end) / b
+    if v0 * v0 + 2.0 * a * distance_m <= vl * vl:  # accelerating all the way stays below it
+        return (math.sqrt(v0 * v0 + 2.0 * a * distance_m) - v0) / a
+    # Accelerate from v0 to a peak, brake from the peak to the line speed.
+    peak = math.sqrt((2.0 * a * b * distance_m + b * v0 * v0 + a * vl * vl) / (a + b))
+    peak = max(peak, v0)
+    cruise_s = 0.0
+    if peak > vmax_mps:
+        peak = vmax_mps
+        d_accel = (peak * peak - v0 * v0) / (2.0 * a)
+        d_brake = (peak * peak - vl * vl) / (2.0 * b)
+        cruise_s = (distance_m - d_accel - d_brake) / peak
+    return (peak - v0) / a + cruise_s + (peak - vl) / b
+
+
+def latest_speed_to_line(distance_m: float, to_go_s: float, accel_mps2: float,
+                         vmax_mps: float, line_speed_mps: float, decel_mps2: float) -> float:
+    """`latest_speed` for a line speed: the highest v with time_to_line(..., v, ...) >= to_go,
+    so that from v even going all out (up to vmax, braking for the line speed) is not early.
+    Closed form without a lower line speed, else by bisection (time_to_line falls as v rises).
+    """
+    if line_speed_mps >= vmax_mps:
+        return latest_speed(distance_m, to_go_s, accel_mps2, vmax_mps)
+
+    def early(v: float) -> bool:
+        return time_to_line(distance_m, v, accel_mps2, vmax_mps, line_speed_mps,
+                            decel_mps2) < to_go_s
+
+    if not early(vmax_mps):
+        return vmax_mps
+    if early(0.0):
+        return 0.0
+    lo, hi = 0.0, vmax_mps  # not early at lo, early at hi
+    for _ in range(_BISECT_STEPS):
+        mid = 0.5 * (lo + hi)
+        if early(mid):
+            hi = mid
+        else:
+            lo = mid
+    return lo

@@ -5,8 +5,9 @@ at `arrive_ns`, its last member at `last_arrive_ns` (each member may be up to
 `late_ns` late). For each pair of conflicting movements the table knows the zone
 where their paths meet (itc.conflicts); two slots conflict when their times in
 that zone overlap, with `clearance_buffer_ns` between them. Times in a zone are
-bounded pessimistically: the earliest entry at the speed cap, the latest exit
-starting from the slot's slow speed. Non-conflicting movements share time freely.
+bounded pessimistically: the earliest entry at the speed cap, the latest exit starting
+from the slot's slow speed (on a turn, accelerating no faster than the turn's lower
+speed limit). Non-conflicting movements share time freely.
 
 Besides the current slots, the table keeps blocks that must still be honoured:
 slots already sent but not yet confirmed by every member, and slots of platoons
@@ -63,14 +64,23 @@ class ReservationTable:
     def __post_init__(self) -> None:
         self._foes = [frozenset(m.foes) for m in self.jmap.movements]
         self.zones = conflict_zones(self.jmap, self.zone_width_m)
+        self._caps = [min(self.motion.cap_mps, m.speed_mps) if m.speed_mps > 0
+                      else self.motion.cap_mps for m in self.jmap.movements]
+
+    def cap_of(self, movement: int) -> float:
+        """Top speed at the line and through the junction on a movement: the cap, or the
+        lower speed limit of a turn's internal lanes (SUMO holds a vehicle to it)."""
+        return self._caps[movement]
 
     # -- time in a zone -------------------------------------------------------------
     def window(self, slot: Slot, zone: Zone) -> tuple[int, int]:
         """(earliest entry, latest exit) of the slot's platoon in a zone of its path."""
         m = self.motion
+        # Entry at the approach's cap even on a turn: SUMO lets a car reach the line up to
+        # ~6 % above the turn's limit (seen: 6.9 m/s on a 6.51 m/s right turn).
         enter_s = max(zone[0] - m.margin_m, 0.0) / m.cap_mps
         exit_m = zone[1] + m.vehicle_length_m + m.margin_m
-        exit_s = time_to_cover(exit_m, slot.slow_mps, m.accel_mps2, m.cap_mps)
+        exit_s = time_to_cover(exit_m, slot.slow_mps, m.accel_mps2, self._caps[slot.movement])
         return (slot.arrive_ns + round(enter_s * NS_PER_S),
                 slot.last_arrive_ns + m.late_ns + round(exit_s * NS_PER_S))
 

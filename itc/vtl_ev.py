@@ -38,6 +38,7 @@ NS_PER_S = 1_000_000_000
 _EPS_S = 0.1  # smallest time-to-arrival used to derive a speed
 _MOVE_EARLIER_S = 0.5  # an EV slot is moved earlier only for a gain of at least this
 _VEHICLE_LENGTH_M = 5.0  # assumed when the crossed vehicle's beacon is no longer at hand
+_MIN_GAP_M = 2.5  # SUMO's standstill gap: with the length, the spacing of platoon members
 
 
 def _s(ns: int) -> float:
@@ -68,6 +69,13 @@ class VtlEvController:
             late_ns=_ns(config.late_tolerance_s), vehicle_length_m=_VEHICLE_LENGTH_M,
             margin_m=config.zone_margin_m))
         self._by_lane = {(m.from_lane, m.to_edge): m.index for m in jmap.movements}
+        # Each movement's speed at the line and through the junction (a turn's is lower),
+        # and the member headway at that speed: the headway at the approach's limit plus
+        # the longer time a member's length and gap take at the lower speed.
+        self._cap = [self.table.cap_of(m.index) for m in jmap.movements]
+        spacing_m = _VEHICLE_LENGTH_M + _MIN_GAP_M
+        self._headway = [config.member_headway_s + spacing_m * (
+            1.0 / cap - 1.0 / config.plan_max_speed_mps) for cap in self._cap]
         self._by_edge: dict[tuple[str, str], int] = {}
         for m in jmap.movements:
             self._by_edge.setdefault((m.from_edge, m.to_edge), m.index)
@@ -185,7 +193,7 @@ class VtlEvController:
         """The block left by a platoon whose last member has just crossed the stop line."""
         cfg = self.cfg
         path_m = self.jmap.movements[slot.movement].length_m + _VEHICLE_LENGTH_M
-        through_s = kin.time_to_cover(path_m, 0.0, cfg.plan_accel_mps2, cfg.plan_max_speed_mps)
+        through_s = kin.time_to_cover(path_m, 0.0, cfg.plan_accel_mps2, self._cap[slot.movement])
         end = min(slot.clear_ns, t_ns + _ns(through_s))
         return replace(slot, arrive_ns=min(slot.arrive_ns, t_ns), clear_ns=max(end, t_ns))
 
@@ -220,9 +228,12 @@ class VtlEvController:
         return missed
 
     def _reach_s(self, track: Track) -> float:
-        """Soonest the vehicle can be at the stop line, from its beacon (planner's limits)."""
-        return kin.earliest_arrival(track.dist_m, track.speed_mps, self.cfg.plan_accel_mps2,
-                                    self.cfg.plan_max_speed_mps)
+        """Soonest the vehicle can be at the stop line, from its beacon (planner's limits),
+        braking for its movement's lower speed at the line if it turns."""
+        cfg = self.cfg
+        return kin.time_to_line(track.dist_m, track.speed_mps, cfg.plan_accel_mps2,
+                                cfg.plan_max_speed_mps, self._cap[track.movement],
+                                cfg.plan_turn_decel_mps2)
 
     def _late(self, track: Track, due_ns: int, t_ns: int) -> bool:
         """The vehicle cannot be at the line within the late tolerance of its time any more:
@@ -273,7 +284,7 @@ class VtlEvController:
                 slow = min(grown.slow_mps, tr.speed_mps)
                 path_m = self.jmap.movements[slot.movement].length_m + tr.length_m
                 cross_s = kin.time_to_cover(path_m, slow, cfg.plan_accel_mps2,
-                                            cfg.plan_max_speed_mps)
+                                            self._cap[slot.movement])
                 grown = replace(grown, last_arrive_ns=max(grown.last_arrive_ns, at_line),
                                 slow_mps=slow, clear_ns=max(
                                     grown.clear_ns,
@@ -284,7 +295,7 @@ class VtlEvController:
     # -- 4. plan --------------------------------------------------------------------
     def _earliest(self, platoon: Platoon, tracks: dict[str, Track], t_ns: int) -> int:
         cfg = self.cfg
-        h = cfg.member_headway_s
+        h = self._headway[platoon.movement]
         earliest_s = 0.0
         for j, vid in enumerate(platoon.members):
             tr = tracks[vid]
@@ -295,22 +306,26 @@ class VtlEvController:
         if ahead is not None:
             slot = self.table.current.get(ahead.platoon_id)
             if slot is not None:
-                start = max(start, slot.last_arrive_ns + _ns(h))
+                start = max(start, slot.last_arrive_ns + self._lane_gap_ns(platoon, slot))
         return start
+
+    def _lane_gap_ns(self, platoon: Platoon, ahead: Slot) -> int:
+        """Least time between the last of the platoon ahead on the lane and this leader."""
+        return _ns(max(self._headway[platoon.movement], self._headway[ahead.movement]))
 
     def _make_slot(self, platoon: Platoon, members: list[str], tracks: dict[str, Track],
                    arrive_ns: int, t_ns: int) -> Slot:
         """The slot of `members` with the leader at the line at arrive_ns (revision unset)."""
         cfg = self.cfg
-        h_ns = _ns(cfg.member_headway_s)
+        cap = self._cap[platoon.movement]
+        h_ns = _ns(self._headway[platoon.movement])
         last_ns = arrive_ns + (len(members) - 1) * h_ns
         last = tracks[members[-1]]
         to_go_s = max(_s(last_ns - t_ns), _EPS_S)
-        v_arrive = min(max(last.dist_m / to_go_s, cfg.plan_min_arrival_speed_mps),
-                       cfg.plan_max_speed_mps)
+        v_arrive = min(max(last.dist_m / to_go_s, cfg.plan_min_arrival_speed_mps), cap)
         slow = 0.5 * v_arrive  # entering late and slow is allowed within the tolerance
         path_m = self.jmap.movements[platoon.movement].length_m + last.length_m
-        cross_s = kin.time_to_cover(path_m, slow, cfg.plan_accel_mps2, cfg.plan_max_speed_mps)
+        cross_s = kin.time_to_cover(path_m, slow, cfg.plan_accel_mps2, cap)
         clear_ns = last_ns + _ns(cfg.late_tolerance_s + cross_s)
         return Slot(platoon.movement, arrive_ns, last_ns, clear_ns, h_ns, -1,
                     tuple(members), slow)
@@ -339,7 +354,7 @@ class VtlEvController:
         """The slot for `members` with the leader at arrive_ns, if it is still feasible:
         every member can reach its time, lane order holds, no conflicting block overlaps."""
         cfg = self.cfg
-        h_ns = _ns(cfg.member_headway_s)
+        h_ns = _ns(self._headway[platoon.movement])
         for j, vid in enumerate(members):
             tr = tracks[vid]
             reach = self._reach_s(tr)
@@ -347,7 +362,8 @@ class VtlEvController:
                 return None
         ahead = self.book.lane_predecessor(platoon, tracks)
         ahead_slot = self.table.current.get(ahead.platoon_id) if ahead is not None else None
-        if ahead_slot is not None and arrive_ns < ahead_slot.last_arrive_ns + h_ns:
+        if ahead_slot is not None and arrive_ns < (ahead_slot.last_arrive_ns
+                                                   + self._lane_gap_ns(platoon, ahead_slot)):
             return None
         slot = self._make_slot(platoon, members, tracks, arrive_ns, t_ns)
         if self.table.conflict_shift(slot, platoon.platoon_id, extra=extra) > 0:
@@ -430,8 +446,8 @@ class VtlEvController:
         """The platoon ahead on the lane was moved: this slot now breaks the lane order."""
         ahead = self.book.lane_predecessor(platoon, tracks)
         ahead_slot = self.table.current.get(ahead.platoon_id) if ahead is not None else None
-        return ahead_slot is not None and slot.arrive_ns < ahead_slot.last_arrive_ns + _ns(
-            self.cfg.member_headway_s)
+        return ahead_slot is not None and slot.arrive_ns < (
+            ahead_slot.last_arrive_ns + self._lane_gap_ns(platoon, ahead_slot))
 
     def _reachable_late(self, slot: Slot, tracks: dict[str, Track], t_ns: int) -> bool:
         """Every member can still be as late as the slot asks (a vehicle that can no longer

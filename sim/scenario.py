@@ -257,6 +257,19 @@ def _internal_length_m(net: sumolib.net.Net, via_lane_id: str) -> float:
     return length_m
 
 
+def _internal_speed_mps(net: sumolib.net.Net, via_lane_id: str) -> float:
+    """Lowest speed limit on the chain of internal lanes starting at `via_lane_id` (0: none)."""
+    speeds: list[float] = []
+    lane_id, hops = via_lane_id, 0
+    while lane_id and hops < 16:
+        lane = net.getLane(lane_id)
+        speeds.append(lane.getSpeed())
+        outgoing = lane.getOutgoing()
+        lane_id = outgoing[0].getViaLaneID() if outgoing else ""
+        hops += 1
+    return round(min(speeds), 3) if speeds else 0.0
+
+
 def _internal_shape(net: sumolib.net.Net, via_lane_id: str) -> tuple[tuple[float, float], ...]:
     """Centre line of the chain of internal lanes starting at `via_lane_id`."""
     points: list[tuple[float, float]] = []
@@ -303,6 +316,7 @@ def _movements(
                 via_lane=conn.getViaLaneID() or "",
                 turn=conn.getDirection(),
                 length_m=round(_internal_length_m(net, conn.getViaLaneID() or ""), 3),
+                speed_mps=_internal_speed_mps(net, conn.getViaLaneID() or ""),
                 foes=_foes_of(node, link_i, link_indices),
                 shape=_internal_shape(net, conn.getViaLaneID() or ""),
             )

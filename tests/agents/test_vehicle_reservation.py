@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 from agents.vehicle import VehicleAgent, VehicleAgentConfig
+from comms import kinematics as kin
 from comms.agent import StepInput, StepOutput
 from comms.frames import Beacon, Frame, Reservation
 from comms.wire import SetSpeed, SetSpeedMode
@@ -32,8 +33,11 @@ def _bound(d: float) -> float:
 class Drive:
     """One vehicle: its agent, and a point-mass that follows the speed commands."""
 
-    def __init__(self, agent: VehicleAgent, d: float, v: float) -> None:
+    def __init__(self, agent: VehicleAgent, d: float, v: float, line_speed: float = 0.0) -> None:
+        """line_speed > 0: a turn's lower limit, to which the mass brakes at 4.5 m/s^2 before
+        the line whatever it was told (SUMO's car following does so)."""
         self.agent, self.d, self.v = agent, d, v
+        self.line_speed = line_speed
         self.k = 0
         self.commanded = -1.0
         self.outs: list[StepOutput] = []
@@ -53,6 +57,8 @@ class Drive:
         self.outs.append(out)
         if move:
             target = self.v if self.commanded < 0 else self.commanded
+            if self.line_speed > 0 and self.d >= 0:
+                target = min(target, math.sqrt(self.line_speed**2 + 2.0 * 4.5 * self.d))
             self.v = max(min(target, self.v + 2.6 * DT), self.v - 4.5 * DT, 0.0)
             before = self.d
             self.d -= self.v * DT
@@ -266,3 +272,26 @@ def test_late_but_able_to_stop_it_stops_before_the_line() -> None:
         drive.step()
     assert drive.crossed_t_ns is None and drive.d >= 0
     assert drive.commanded == 0.0
+
+
+def test_a_turning_vehicle_times_its_arrival_with_the_braking_for_the_turn() -> None:
+    """SUMO brakes a right-turner to its turn's 6.5 m/s before the line. Timed as if it could
+    go on at the cap, such a car is late; knowing the turn's speed, it arrives on time."""
+    route, line_speed = ("N_in", "W_out"), 6.5
+    cap = CFG.speed_cap_mps
+    # Coming at the cap 60 m out, due 0.3 s after the soonest it can make with the braking.
+    soonest_s = kin.time_to_line(60.0, cap, CFG.go_accel_mps2, cap, line_speed, 4.5)
+    due_ns = round((soonest_s + 0.3) * S)
+    errors = {}
+    for knows in (True, False):
+        agent = VehicleAgent(f.spawn("v1", route=route), CFG, STEP, 0, TURNS,
+                             reservation_required=True,
+                             line_speeds={route: line_speed} if knows else None)
+        drive = Drive(agent, 60.0, cap, line_speed=line_speed)
+        drive.step(_res(arrive_s=due_ns / S))
+        for _ in range(200):
+            drive.step()
+        assert drive.crossed_t_ns is not None
+        errors[knows] = (drive.crossed_t_ns - due_ns) / S
+    assert -DT <= errors[True] <= 0.15, errors
+    assert errors[False] > errors[True] + 0.1, errors  # without it, late by the braking

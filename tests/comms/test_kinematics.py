@@ -76,3 +76,47 @@ def test_stop_speed_and_can_stop_consistent_with_stopping_distance(distance: flo
 def test_stop_speed_by_hand() -> None:
     assert kin.stop_speed(25.0, 2.0) == pytest.approx(10.0)
     assert kin.stop_speed(-1.0, 2.0) == 0.0
+
+
+# A turn: at most 6 m/s at the line, braking at 4 m/s^2 (a = 2, vmax = 10 as above).
+VL, B = 6.0, 4.0
+
+
+def test_time_to_line_by_hand() -> None:
+    # At vmax: cruise until 8 m before the line ((100 - 36) / 8), then brake 1 s to 6 m/s.
+    assert kin.time_to_line(100.0, VMAX, A, VMAX, VL, B) == pytest.approx(9.2 + 1.0)
+    # From a standstill over 20 m: peak^2 = (2*2*4*20 + 2*36) / 6, then brake to 6 m/s.
+    peak = math.sqrt(392.0 / 6.0)
+    assert kin.time_to_line(20.0, 0.0, A, VMAX, VL, B) == pytest.approx(
+        peak / A + (peak - VL) / B)
+    # 5 m from a standstill: it never gets to 6 m/s, the line speed does not matter.
+    assert kin.time_to_line(5.0, 0.0, A, VMAX, VL, B) == pytest.approx(math.sqrt(20.0) / A)
+    # 5 m at 10 m/s: too fast to slow to 6 m/s in time, it brakes all the way.
+    assert kin.time_to_line(5.0, VMAX, A, VMAX, VL, B) == pytest.approx(
+        (10.0 - math.sqrt(60.0)) / B)
+
+
+def test_time_to_line_without_a_slower_line_is_time_to_cover() -> None:
+    assert kin.time_to_line(45.0, 3.0, A, VMAX, VMAX, B) == kin.time_to_cover(45.0, 3.0, A, VMAX)
+    assert kin.time_to_line(45.0, 3.0, A, VMAX, 20.0, B) == kin.time_to_cover(45.0, 3.0, A, VMAX)
+
+
+@pytest.mark.parametrize(("distance", "v0"), [(3.0, 0.0), (30.0, 4.0), (80.0, 10.0), (200.0, 7.0)])
+def test_time_to_line_never_sooner_than_time_to_cover(distance: float, v0: float) -> None:
+    assert kin.time_to_line(distance, v0, A, VMAX, VL, B) >= kin.time_to_cover(
+        distance, v0, A, VMAX) - 1e-12
+
+
+@pytest.mark.parametrize(("distance", "to_go"), [(20.0, 4.0), (60.0, 8.0), (100.0, 11.0)])
+def test_latest_speed_to_line_just_makes_the_time(distance: float, to_go: float) -> None:
+    v = kin.latest_speed_to_line(distance, to_go, A, VMAX, VL, B)
+    assert 0.0 < v < VMAX
+    assert kin.time_to_line(distance, v, A, VMAX, VL, B) >= to_go  # not early from v
+    assert kin.time_to_line(distance, v + 0.01, A, VMAX, VL, B) < to_go  # the highest such v
+
+
+def test_latest_speed_to_line_limits() -> None:
+    assert kin.latest_speed_to_line(100.0, 5.0, A, VMAX, VL, B) == VMAX  # late: all out
+    assert kin.latest_speed_to_line(5.0, 60.0, A, VMAX, VL, B) == 0.0  # wait at the line
+    assert kin.latest_speed_to_line(45.0, 9.0, A, VMAX, VMAX, B) == kin.latest_speed(
+        45.0, 9.0, A, VMAX)

@@ -8,6 +8,8 @@ path 12 m + vehicle 4 m from standstill at 2 m/s^2 takes sqrt(16) = 4 s.
 
 from __future__ import annotations
 
+import msgspec
+
 from itc.reservations import Motion, ReservationTable, Slot
 from tests import factories as f
 
@@ -193,3 +195,18 @@ def test_ignore_held_drops_the_held_slots_of_the_ignored_only() -> None:
     wish = frozenset({"p_e"})
     assert table.conflict_shift(_slot(N_STRAIGHT, 10.0), "me", wish, ignore_held=True) == 0
     assert table.conflict_shift(_slot(N_STRAIGHT, 50.0), "me", wish, ignore_held=True) > 0
+
+
+def test_a_turn_is_timed_at_its_lower_speed_limit() -> None:
+    """A turn's internal lanes are slower than the cap: its window ends later (clearing the
+    path at 5 m/s at most) and the cap is the turn's, for the planner too."""
+    slow_turn = [m if m.index != N_LEFT else msgspec.structs.replace(m, speed_mps=5.0)
+                 for m in JMAP.movements]
+    table = ReservationTable(msgspec.structs.replace(JMAP, movements=tuple(slow_turn)), BUF,
+                             MOTION)
+    assert table.cap_of(N_LEFT) == 5.0
+    assert table.cap_of(N_STRAIGHT) == 10.0  # no turn limit known: the cap
+    zone = table.zones[(N_LEFT, S_STRAIGHT)]
+    # 16 m from standstill at 2 m/s^2 up to 5 m/s: 2.5 s to 5 m/s (6.25 m), 9.75 m at 5 m/s.
+    assert table.window(_slot(N_LEFT, 10.0), zone) == (_ns(10.0), _ns(10.0 + 0.5 + 2.5 + 1.95))
+    assert _table().window(_slot(N_LEFT, 10.0), zone) == (_ns(10.0), _ns(10.0 + 0.5 + 4.0))

@@ -9,8 +9,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import msgspec
+
 from comms import kinematics as kin
 from comms.frames import Beacon, EvAck, Frame, Reservation, StationType
+from comms.junction_map import JunctionMap
 from comms.radio import Radio
 from itc.config import ItcConfig
 from itc.controller import Decision, make_controller
@@ -59,9 +62,9 @@ class Car:
 
 
 class Junction:
-    def __init__(self, *cars: Car, cfg: ItcConfig = CFG) -> None:
+    def __init__(self, *cars: Car, cfg: ItcConfig = CFG, jmap: JunctionMap = JMAP) -> None:
         self.cfg = cfg
-        self.ctrl = make_controller("vtl-ev", JMAP, cfg, STEP)
+        self.ctrl = make_controller("vtl-ev", jmap, cfg, STEP)
         self.view = ItcView(view_timeout_ns=_ns(cfg.view_timeout_s))
         self.radio = Radio("itc", "rsu")
         self.cars: dict[str, Car] = {}
@@ -478,3 +481,31 @@ def test_a_late_member_that_cannot_stop_grows_its_block_and_foes_move_away() -> 
     assert ctrl.table.shift_needed(c_slot, ctrl.table.current[pid]) == 0
     assert junction.latest("c").arrive_t_ns >= grown.clear_ns
 
+
+
+def test_a_turn_is_planned_at_its_lower_speed_with_a_longer_headway() -> None:
+    """Right turns at 6.5 m/s: members further apart in time (their length and gap take
+    longer at that speed), and every member's time allows for braking to it."""
+    right = {m.index for m in JMAP.movements if m.turn == "r"}
+    jmap = msgspec.structs.replace(JMAP, movements=tuple(
+        msgspec.structs.replace(m, speed_mps=6.5 if m.index in right else VMAX)
+        for m in JMAP.movements))
+    cars = [Car(vid, edge, to, dist, VMAX) for vid, edge, to, dist in (
+        ("a", "N_in", "W_out", 40.0), ("b", "N_in", "W_out", 58.0),  # right turn
+        ("c", "S_in", "N_out", 40.0), ("d", "S_in", "N_out", 58.0))]  # straight, no foe of it
+    junction = Junction(*cars, jmap=jmap)
+    junction.run(2)
+    turn, straight = junction.latest("a"), junction.latest("c")
+    assert turn.dest == ("a", "b") and straight.dest == ("c", "d")
+    assert straight.headway_ns == _ns(CFG.member_headway_s)
+    assert turn.headway_ns == _ns(CFG.member_headway_s + 7.5 * (1 / 6.5 - 1 / VMAX))
+    for r in (turn, straight):
+        line = 6.5 if r is turn else VMAX
+        for i, vid in enumerate(r.dest):
+            car = junction.cars[vid]
+            dist0 = car.dist + car.speed * DT * (junction.k - 1)  # where it was at the grant
+            soonest = kin.time_to_line(dist0, VMAX, CFG.plan_accel_mps2, VMAX, line,
+                                       CFG.plan_turn_decel_mps2)
+            assert r.arrive_t_ns + i * r.headway_ns >= r.send_t_ns + _ns(soonest), (vid, r)
+    # Braking for the turn costs the leader time: its slot is later than the straight one's.
+    assert turn.arrive_t_ns > straight.arrive_t_ns

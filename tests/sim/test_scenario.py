@@ -188,3 +188,14 @@ def test_config_defaults_and_unknown_fields() -> None:
     assert cfg.speed_limit_mps == pytest.approx(50 / 3.6, abs=0.01)
     with pytest.raises(msgspec.ValidationError):
         msgspec.convert({"lanes": 2}, IntersectionConfig)
+
+
+def test_movement_speeds_from_the_internal_lanes(jmap: JunctionMap, net_path: Path) -> None:
+    """Turns are slower than the 50 km/h approach (netconvert's turn speeds); straight is not."""
+    net = sumolib.net.readNet(str(net_path), withInternal=True)
+    for m in jmap.movements:
+        assert m.speed_mps == pytest.approx(net.getLane(m.via_lane).getSpeed(), abs=1e-3)
+    (right,) = _moves(jmap, "N_in", "r")
+    (left,) = _moves(jmap, "N_in", "l")
+    straight = _moves(jmap, "N_in", "s")[0]
+    assert 0 < right.speed_mps < left.speed_mps < straight.speed_mps == pytest.approx(13.89)
