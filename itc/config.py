@@ -73,7 +73,10 @@ class ItcConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     # Time headway between platoon members at the stop line: SUMO Krauss tau (1 s) plus
     # the time to cover length + min gap (7.5 m) at the 50 km/h limit.
     member_headway_s: float = 1.6
-    clearance_buffer_s: float = 1.0  # gap between conflicting platoons in a conflict zone
+    # Gap between conflicting platoons in a conflict zone, on top of windows that already
+    # bound entry and exit pessimistically. Measured (short, seeds 1-4, turns at their
+    # speed): with 0.5 s the smallest post-encroachment time was 1.4 s, no collision.
+    clearance_buffer_s: float = 0.5
     zone_margin_m: float = 1.0  # added before and after each conflict zone of two paths
     plan_slack_s: float = 0.5  # a slot is never earlier than the earliest arrival + this
     late_tolerance_s: float = 0.5  # a member may enter this long after its own time
