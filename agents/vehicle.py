@@ -170,9 +170,8 @@ class VehicleAgent:
             if step.t_ns <= my_t + res.late_tolerance_ns:
                 self._in_failsafe = False
                 self._failsafe_counted = False
-                self._intent(state.lane_id)  # brings the movement ahead, its line speed, up to date
                 return self._arrival_speed(d, state.speed_mps, (my_t - step.t_ns) / NS_PER_S,
-                                           self._line_speed_mps)
+                                           self._line_speed(state.lane_id))
             if self._committed or (not self._in_failsafe and stop_speed(
                     d - cfg.stop_margin_m, cfg.failsafe_decel_mps2) < state.speed_mps):
                 # Fell late while on the plan, and can no longer stop before the line:
@@ -216,6 +215,12 @@ class VehicleAgent:
 
     def next_edge(self, state: VehicleState) -> str:
         return self._intent(state.lane_id)[0]
+
+    def _line_speed(self, lane_id: str) -> float:
+        """Speed limit of the path ahead through the junction, seen from a lane (0: the
+        approach's own)."""
+        self._intent(lane_id)  # the cache holds it with the intent
+        return self._line_speed_mps
 
     def _intent(self, lane_id: str) -> tuple[str, str]:
         """(next edge, turn at the junction) seen from a lane; cached, lanes change rarely."""
