@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 import re
 import subprocess
+from collections.abc import Iterator
 from pathlib import Path
 
 import msgspec
@@ -245,44 +246,36 @@ def _inbound_edges(node: sumolib.net.node.Node) -> list[sumolib.net.edge.Edge]:
     return [e for e in node.getIncoming() if e.getFunction() == "" and _map_lanes(e)]
 
 
-def _internal_length_m(net: sumolib.net.Net, via_lane_id: str) -> float:
-    """Length of the chain of internal lanes starting at `via_lane_id`."""
-    length_m, lane_id, hops = 0.0, via_lane_id, 0
+def _internal_lanes(net: sumolib.net.Net, via_lane_id: str) -> Iterator[sumolib.net.lane.Lane]:
+    """The chain of internal lanes starting at `via_lane_id` (none for ""), in order."""
+    lane_id, hops = via_lane_id, 0
     while lane_id and hops < 16:  # a chain is 1-3 lanes long; the bound guards odd files
         lane = net.getLane(lane_id)
-        length_m += lane.getLength()
+        yield lane
         outgoing = lane.getOutgoing()
         lane_id = outgoing[0].getViaLaneID() if outgoing else ""
         hops += 1
-    return length_m
+
+
+def _internal_length_m(net: sumolib.net.Net, via_lane_id: str) -> float:
+    """Length of the chain of internal lanes starting at `via_lane_id`."""
+    return sum(lane.getLength() for lane in _internal_lanes(net, via_lane_id))
 
 
 def _internal_speed_mps(net: sumolib.net.Net, via_lane_id: str) -> float:
     """Lowest speed limit on the chain of internal lanes starting at `via_lane_id` (0: none)."""
-    speeds: list[float] = []
-    lane_id, hops = via_lane_id, 0
-    while lane_id and hops < 16:
-        lane = net.getLane(lane_id)
-        speeds.append(lane.getSpeed())
-        outgoing = lane.getOutgoing()
-        lane_id = outgoing[0].getViaLaneID() if outgoing else ""
-        hops += 1
+    speeds = [lane.getSpeed() for lane in _internal_lanes(net, via_lane_id)]
     return round(min(speeds), 3) if speeds else 0.0
 
 
 def _internal_shape(net: sumolib.net.Net, via_lane_id: str) -> tuple[tuple[float, float], ...]:
     """Centre line of the chain of internal lanes starting at `via_lane_id`."""
     points: list[tuple[float, float]] = []
-    lane_id, hops = via_lane_id, 0
-    while lane_id and hops < 16:
-        lane = net.getLane(lane_id)
+    for lane in _internal_lanes(net, via_lane_id):
         for x, y in lane.getShape():
             point = (round(x, 3), round(y, 3))
             if not points or points[-1] != point:
                 points.append(point)
-        outgoing = lane.getOutgoing()
-        lane_id = outgoing[0].getViaLaneID() if outgoing else ""
-        hops += 1
     return tuple(points)
 
 
