@@ -69,13 +69,13 @@ class VtlEvController:
             late_ns=_ns(config.late_tolerance_s), vehicle_length_m=_VEHICLE_LENGTH_M,
             margin_m=config.zone_margin_m))
         self._by_lane = {(m.from_lane, m.to_edge): m.index for m in jmap.movements}
-        # Each movement's speed at the line and through the junction (a turn's is lower),
-        # and the member headway at that speed: the headway at the approach's limit plus
-        # the longer time a member's length and gap take at the lower speed.
-        self._cap = [self.table.cap_of(m.index) for m in jmap.movements]
+        # The member headway of each movement at its speed (a turn's is lower: table.cap_of):
+        # the headway at the approach's limit plus the longer time a member's length and
+        # gap take at the lower speed.
         spacing_m = _VEHICLE_LENGTH_M + _MIN_GAP_M
         self._headway = [config.member_headway_s + spacing_m * (
-            1.0 / cap - 1.0 / config.plan_max_speed_mps) for cap in self._cap]
+            1.0 / self.table.cap_of(m.index) - 1.0 / config.plan_max_speed_mps)
+            for m in jmap.movements]
         self._by_edge: dict[tuple[str, str], int] = {}
         for m in jmap.movements:
             self._by_edge.setdefault((m.from_edge, m.to_edge), m.index)
@@ -193,7 +193,8 @@ class VtlEvController:
         """The block left by a platoon whose last member has just crossed the stop line."""
         cfg = self.cfg
         path_m = self.jmap.movements[slot.movement].length_m + _VEHICLE_LENGTH_M
-        through_s = kin.time_to_cover(path_m, 0.0, cfg.plan_accel_mps2, self._cap[slot.movement])
+        through_s = kin.time_to_cover(path_m, 0.0, cfg.plan_accel_mps2,
+                                      self.table.cap_of(slot.movement))
         end = min(slot.clear_ns, t_ns + _ns(through_s))
         return replace(slot, arrive_ns=min(slot.arrive_ns, t_ns), clear_ns=max(end, t_ns))
 
@@ -232,7 +233,7 @@ class VtlEvController:
         braking for its movement's lower speed at the line if it turns."""
         cfg = self.cfg
         return kin.time_to_line(track.dist_m, track.speed_mps, cfg.plan_accel_mps2,
-                                cfg.plan_max_speed_mps, self._cap[track.movement],
+                                cfg.plan_max_speed_mps, self.table.cap_of(track.movement),
                                 cfg.plan_turn_decel_mps2)
 
     def _late(self, track: Track, due_ns: int, t_ns: int) -> bool:
@@ -284,7 +285,7 @@ class VtlEvController:
                 slow = min(grown.slow_mps, tr.speed_mps)
                 path_m = self.jmap.movements[slot.movement].length_m + tr.length_m
                 cross_s = kin.time_to_cover(path_m, slow, cfg.plan_accel_mps2,
-                                            self._cap[slot.movement])
+                                            self.table.cap_of(slot.movement))
                 grown = replace(grown, last_arrive_ns=max(grown.last_arrive_ns, at_line),
                                 slow_mps=slow, clear_ns=max(
                                     grown.clear_ns,
@@ -317,7 +318,7 @@ class VtlEvController:
                    arrive_ns: int, t_ns: int) -> Slot:
         """The slot of `members` with the leader at the line at arrive_ns (revision unset)."""
         cfg = self.cfg
-        cap = self._cap[platoon.movement]
+        cap = self.table.cap_of(platoon.movement)
         h_ns = _ns(self._headway[platoon.movement])
         last_ns = arrive_ns + (len(members) - 1) * h_ns
         last = tracks[members[-1]]
