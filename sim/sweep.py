@@ -19,7 +19,6 @@ from __future__ import annotations
 import functools
 import itertools
 import json
-import math
 import os
 import re
 import subprocess
@@ -315,14 +314,34 @@ class SweepProgress:
     workers: int = 1
     started_wall: float = field(default_factory=time.perf_counter)
     run_walls: list[float] = field(default_factory=list)
+    # The runs still to make, by name, with their controller; walls of the runs made, by
+    # controller: runs of one controller take alike, those of two may differ 10-fold.
+    pending: dict[str, str] = field(default_factory=dict)
+    walls_by_controller: dict[str, list[float]] = field(default_factory=dict)
+
+    def made(self, outcome: RunOutcome) -> None:
+        """Count a finished run (made, failed or skipped)."""
+        self.done += 1
+        self.failed += not outcome.ok
+        controller = self.pending.pop(outcome.run.name, outcome.run.cfg.controller)
+        if outcome.ok and not outcome.skipped:
+            self.run_walls.append(outcome.wall_s)
+            self.walls_by_controller.setdefault(controller, []).append(outcome.wall_s)
 
     @property
     def left_s(self) -> float | None:
-        """Time left: the mean wall time of the runs made, times the waves still to go."""
+        """Time left: each run still to make takes the mean wall time of the runs of its
+        controller made so far (of all runs made, for a controller not made yet), shared
+        among the workers; at least the longest of them."""
         if not self.run_walls:
             return None
-        remaining = self.total - self.done
-        return sum(self.run_walls) / len(self.run_walls) * math.ceil(remaining / self.workers)
+        overall = sum(self.run_walls) / len(self.run_walls)
+        means = {c: sum(w) / len(w) for c, w in self.walls_by_controller.items()}
+        unnamed = max(self.total - self.done - len(self.pending), 0)
+        estimates = [means.get(c, overall) for c in self.pending.values()] + [overall] * unnamed
+        if not estimates:
+            return 0.0
+        return max(sum(estimates) / self.workers, max(estimates))
 
 
 def _fmt_s(seconds: float | None) -> str:
@@ -454,6 +473,7 @@ def run_sweep(
             state.skipped += 1
         else:
             todo.append(run)
+    state.pending = {run.name: run.cfg.controller for run in todo}
 
     def started(n_workers: int) -> None:
         state.workers = n_workers
@@ -466,10 +486,7 @@ def run_sweep(
         with closing(make_runs(todo, out_dir, command, workers, started)) as made:
             for outcome in made:
                 outcomes.append(outcome)
-                state.done += 1
-                state.failed += not outcome.ok
-                if outcome.ok:
-                    state.run_walls.append(outcome.wall_s)
+                state.made(outcome)
                 if progress:
                     progress(state, outcome)
     order = {run.name: i for i, run in enumerate(runs)}

@@ -211,7 +211,7 @@ def test_progress_lines_when_not_a_tty(tmp_path: Path) -> None:
     display(state, RunOutcome(run, False, attempts=2, error="killed by SIGKILL; log x.log"))
     lines = stream.getvalue().splitlines()
     assert lines[0] == "sweep mini: 0/4 runs, 2 workers"
-    assert lines[1] == f"sweep mini: 1/4 runs  ~20s left  done {run.name} in 10s"
+    assert lines[1] == f"sweep mini: 1/4 runs  ~15s left  done {run.name} in 10s"
     assert f"run {run.name} failed after 2 attempts: killed by SIGKILL" in lines[2]
     assert lines[3].startswith("sweep mini: 2/4 runs (1 failed)")
 
@@ -316,6 +316,25 @@ def test_a_killed_worker_is_reported_retried_and_the_others_complete(tmp_path: P
 class _Tty(io.StringIO):
     def isatty(self) -> bool:
         return True
+
+
+def test_time_left_counts_each_run_at_its_controllers_mean(tmp_path: Path) -> None:
+    """A slow controller's runs made first must not make the fast ones look slow."""
+    runs = plan(load_sweep(write(tmp_path, MINI)))  # fixed s1, fixed s2, vtl-ev s1, vtl-ev s2
+    state = SweepProgress(total=4, workers=2, pending={r.name: r.cfg.controller for r in runs})
+    by = {(r.cfg.controller, r.cfg.seed): r for r in runs}
+    assert state.left_s is None  # nothing made yet: no estimate
+    state.made(RunOutcome(by["vtl-ev", 1], True, attempts=1, wall_s=100.0))
+    # Left: fixed x2 and vtl-ev x1, none of fixed made: all at the mean so far (100 s).
+    assert state.left_s == 150.0
+    state.made(RunOutcome(by["fixed", 1], True, attempts=1, wall_s=10.0))
+    # Left: fixed s2 at 10 s, vtl-ev s2 at 100 s, on 2 workers: the longer one bounds it.
+    assert state.left_s == 100.0
+    state.made(RunOutcome(by["vtl-ev", 2], False, attempts=2, error="x"))  # failed: not timed
+    assert (state.done, state.failed, state.run_walls) == (3, 1, [100.0, 10.0])
+    assert state.left_s == 10.0
+    state.made(RunOutcome(by["fixed", 2], True, attempts=1, wall_s=12.0))
+    assert state.left_s == 0.0 and state.pending == {}
 
 
 def test_progress_bar_on_a_tty(tmp_path: Path) -> None:
