@@ -83,7 +83,7 @@ def time_to_line(distance_m: float, v0_mps: float, accel_mps2: float, vmax_mps: 
         v_end = math.sqrt(max(v0 * v0 - 2.0 * b * distance_m, 0.0))
         return (v0 - v_end) / b
     if v0 * v0 + 2.0 * a * distance_m <= vl * vl:  # accelerating all the way stays below it
-        return (math.sqrt(v0 * v0 + 2.0 * a * distance_m) - v0) / a
+        return time_to_cover(distance_m, v0, a, vl)
     # Accelerate from v0 to a peak, brake from the peak to the line speed.
     peak = math.sqrt((2.0 * a * b * distance_m + b * v0 * v0 + a * vl * vl) / (a + b))
     peak = max(peak, v0)

@@ -323,6 +323,7 @@ class SweepProgress:
         """Count a finished run (made, failed or skipped)."""
         self.done += 1
         self.failed += not outcome.ok
+        self.skipped += outcome.skipped
         controller = self.pending.pop(outcome.run.name, outcome.run.cfg.controller)
         if outcome.ok and not outcome.skipped:
             self.run_walls.append(outcome.wall_s)
@@ -469,8 +470,7 @@ def run_sweep(
     for run in runs:
         if finished_summary(out_dir, run) is not None:
             outcomes.append(RunOutcome(run, True, skipped=True))
-            state.done += 1
-            state.skipped += 1
+            state.made(outcomes[-1])
         else:
             todo.append(run)
     state.pending = {run.name: run.cfg.controller for run in todo}
