@@ -57,6 +57,9 @@ class Reservation(Frame, frozen=True, kw_only=True):
     revision: int = 0  # unique and increasing per ITC: the newest one a vehicle hears wins
     headway_ns: int = 0  # between members at the stop line
     late_tolerance_ns: int = 0  # a member may enter this long after its own time
+    # The lowest speed at the stop line the slot counts on (its exit bounds): a member
+    # that is never early reaches the line no slower (kinematics.line_speed_floor).
+    min_line_speed_mps: float = 0.0
 
 
 class EvRequest(Frame, frozen=True, kw_only=True):

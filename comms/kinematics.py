@@ -63,6 +63,25 @@ def latest_speed(distance_m: float, to_go_s: float, accel_mps2: float, vmax_mps:
     return min(max(v, 0.0), vmax_mps)
 
 
+def line_speed_floor(distance_m: float, v0_mps: float, accel_mps2: float, decel_mps2: float,
+                     vmax_mps: float) -> float:
+    """Lowest speed at which a vehicle now at (distance, v0) reaches the line when it is
+    never early: it brakes at most at `decel` (to wait, or even to a halt), and it drives
+    its last stretch at full `accel`, up to vmax, as the never-early law does.
+
+    The worst case is the longest braking: to a halt at d - v0^2 / (2 decel), then full
+    acceleration from there; a vehicle that cannot stop before the line is at least as
+    fast as braking all the way leaves it. Braking gentler, or meeting the law's speed
+    while still moving, only leaves it faster.
+    """
+    braking_m = v0_mps * v0_mps / (2.0 * decel_mps2)
+    if braking_m >= distance_m:
+        v2 = v0_mps * v0_mps - 2.0 * decel_mps2 * max(distance_m, 0.0)
+    else:
+        v2 = 2.0 * accel_mps2 * (distance_m - braking_m)
+    return min(math.sqrt(max(v2, 0.0)), vmax_mps)
+
+
 def time_to_line(distance_m: float, v0_mps: float, accel_mps2: float, vmax_mps: float,
                  line_speed_mps: float, decel_mps2: float) -> float:
     """Soonest the vehicle covers the distance when it may be at most at line_speed at its end.

@@ -84,13 +84,13 @@ class ItcConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     plan_accel_mps2: float = 2.6
     plan_decel_mps2: float = 3.0  # comfortable braking for plans (vehicles can do 4.5)
     plan_max_speed_mps: float = 13.89  # the lane speed limit of the generated junction
-    # A turn's internal lanes are slower (netconvert: ~6.5 m/s right, ~9.3 m/s left); SUMO
-    # brakes a turning vehicle to that speed before the line at its type's decel (4.5 m/s^2
-    # for passenger cars): its soonest arrival is planned so.
-    plan_turn_decel_mps2: float = 4.5
-    # Vehicles early for their slot wait ~15 m before the line and cross at ~8.8 m/s; the
-    # planner counts on no more than this at the line (it halves it for safety).
-    plan_min_arrival_speed_mps: float = 5.0
+    # The fleet's hardest braking (SUMO passenger decel). A turn's internal lanes are slower
+    # (netconvert: ~6.5 m/s right, ~9.3 m/s left) and SUMO brakes a turning vehicle to that
+    # speed before the line at this rate: its soonest arrival is planned so. A vehicle early
+    # for its slot brakes at up to this rate to wait (to a halt at worst) and accelerates
+    # to the line at plan_accel_mps2: the lowest speed at the line a slot counts on
+    # (kinematics.line_speed_floor) assumes the longest such braking.
+    plan_vehicle_decel_mps2: float = 4.5
     # A platoon is first planned once its leader could reach the line within this time:
     # deciding later sees more platoons at once (better batching) and still leaves the
     # vehicle time before its fail-safe braking would begin (~30 m at 50 km/h).
@@ -101,8 +101,8 @@ class ItcConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     def __post_init__(self) -> None:
         _positive(self, "zone_radius_m", "view_timeout_s", "spat_interval_s", "merge_gap_m",
                   "member_headway_s", "plan_accel_mps2", "plan_decel_mps2",
-                  "plan_max_speed_mps", "plan_turn_decel_mps2", "reservation_refresh_s",
-                  "ev_timeout_s", "plan_min_arrival_speed_mps", "grant_horizon_s")
+                  "plan_max_speed_mps", "plan_vehicle_decel_mps2", "reservation_refresh_s",
+                  "ev_timeout_s", "grant_horizon_s")
         if not 1 <= self.max_platoon_size <= 50:
             raise ValueError(f"max_platoon_size must be within [1, 50], got "
                              f"{self.max_platoon_size}")

@@ -234,7 +234,7 @@ class VtlEvController:
         cfg = self.cfg
         return kin.time_to_line(track.dist_m, track.speed_mps, cfg.plan_accel_mps2,
                                 cfg.plan_max_speed_mps, self.table.cap_of(track.movement),
-                                cfg.plan_turn_decel_mps2)
+                                cfg.plan_vehicle_decel_mps2)
 
     def _late(self, track: Track, due_ns: int, t_ns: int) -> bool:
         """The vehicle cannot be at the line within the late tolerance of its time any more:
@@ -322,9 +322,11 @@ class VtlEvController:
         h_ns = _ns(self._headway[platoon.movement])
         last_ns = arrive_ns + (len(members) - 1) * h_ns
         last = tracks[members[-1]]
-        to_go_s = max(_s(last_ns - t_ns), _EPS_S)
-        v_arrive = min(max(last.dist_m / to_go_s, cfg.plan_min_arrival_speed_mps), cap)
-        slow = 0.5 * v_arrive  # entering late and slow is allowed within the tolerance
+        # Never early, a member reaches the line at no less than its floor (kinematics):
+        # the slowest member's bounds every exit.
+        slow = min(kin.line_speed_floor(tracks[v].dist_m, tracks[v].speed_mps,
+                                        cfg.plan_accel_mps2, cfg.plan_vehicle_decel_mps2, cap)
+                   for v in members)
         path_m = self.jmap.movements[platoon.movement].length_m + last.length_m
         cross_s = kin.time_to_cover(path_m, slow, cfg.plan_accel_mps2, cap)
         clear_ns = last_ns + _ns(cfg.late_tolerance_s + cross_s)
@@ -495,6 +497,7 @@ class VtlEvController:
                 valid_until_ns=slot.clear_ns + _ns(self.cfg.late_tolerance_s),
                 revision=slot.revision, headway_ns=slot.headway_ns,
                 late_tolerance_ns=_ns(self.cfg.late_tolerance_s),
+                min_line_speed_mps=slot.slow_mps,
             ))
         return frames
 

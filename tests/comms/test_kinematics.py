@@ -120,3 +120,32 @@ def test_latest_speed_to_line_limits() -> None:
     assert kin.latest_speed_to_line(5.0, 60.0, A, VMAX, VL, B) == 0.0  # wait at the line
     assert kin.latest_speed_to_line(45.0, 9.0, A, VMAX, VMAX, B) == kin.latest_speed(
         45.0, 9.0, A, VMAX)
+
+
+def test_line_speed_floor_by_hand() -> None:
+    # 40 m out at 6 m/s, braking at 3: halts after 6 m, then 34 m of acceleration at 2:
+    # sqrt(2 * 2 * 34) = 11.66, capped at 10.
+    assert kin.line_speed_floor(40.0, 6.0, A, 3.0, VMAX) == VMAX
+    # 20 m out at 6 m/s: halts 14 m out, then sqrt(2 * 2 * 14) = 7.48 m/s.
+    assert kin.line_speed_floor(20.0, 6.0, A, 3.0, VMAX) == pytest.approx(math.sqrt(56.0))
+    # 4 m out at 6 m/s cannot stop (6 m): braking all the way leaves sqrt(36 - 24).
+    assert kin.line_speed_floor(4.0, 6.0, A, 3.0, VMAX) == pytest.approx(math.sqrt(12.0))
+    assert kin.line_speed_floor(0.0, 0.0, A, 3.0, VMAX) == 0.0  # queued at the line
+
+
+@pytest.mark.parametrize(("distance", "v0", "to_go"), [
+    (60.0, 10.0, 5.0), (60.0, 10.0, 12.0), (60.0, 10.0, 30.0), (25.0, 8.0, 9.0),
+    (12.0, 0.0, 20.0), (90.0, 4.0, 15.0), (30.0, 10.0, 6.0)])
+def test_line_speed_floor_bounds_the_never_early_law(distance: float, v0: float,
+                                                     to_go: float) -> None:
+    """A point mass driving the vehicles' law (the latest speed each step, braking and
+    accelerating within its limits) reaches the line no slower than the floor."""
+    dt, decel = 0.01, 3.0
+    d, v, t = distance, v0, 0.0
+    while d > 0:
+        wanted = kin.latest_speed(d, to_go - t, A, VMAX)
+        v = min(max(wanted, v - decel * dt), v + A * dt)
+        d -= v * dt
+        t += dt
+    assert t >= to_go - 2 * dt  # never early
+    assert v >= kin.line_speed_floor(distance, v0, A, decel, VMAX) - A * dt

@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import msgspec
+import pytest
 
 from comms import kinematics as kin
 from comms.frames import Beacon, EvAck, Frame, Reservation, StationType
@@ -505,7 +506,27 @@ def test_a_turn_is_planned_at_its_lower_speed_with_a_longer_headway() -> None:
             car = junction.cars[vid]
             dist0 = car.dist + car.speed * DT * (junction.k - 1)  # where it was at the grant
             soonest = kin.time_to_line(dist0, VMAX, CFG.plan_accel_mps2, VMAX, line,
-                                       CFG.plan_turn_decel_mps2)
+                                       CFG.plan_vehicle_decel_mps2)
             assert r.arrive_t_ns + i * r.headway_ns >= r.send_t_ns + _ns(soonest), (vid, r)
     # Braking for the turn costs the leader time: its slot is later than the straight one's.
     assert turn.arrive_t_ns > straight.arrive_t_ns
+
+
+def test_a_slot_counts_on_the_slowest_members_floor_at_the_line() -> None:
+    """The lowest speed at the line a slot counts on is its slowest member's floor (a car
+    queued near the line crosses slowly), and it is sent to the members; a faster floor
+    clears the junction sooner."""
+    queued = Junction(Car("a", "N_in", "S_out", 6.0, 0.0), Car("b", "N_in", "S_out", 14.0, 0.0))
+    moving = Junction(Car("a", "N_in", "S_out", 60.0, VMAX))
+    queued.step()
+    moving.step()
+    rq, rm = queued.latest("a"), moving.latest("a")
+    a, b = CFG.plan_accel_mps2, CFG.plan_vehicle_decel_mps2
+    assert rq.min_line_speed_mps == kin.line_speed_floor(6.0, 0.0, a, b, VMAX)  # a's, not b's
+    assert rm.min_line_speed_mps == kin.line_speed_floor(60.0, VMAX, a, b, VMAX) == VMAX
+    path_m = JMAP.movements[_MOVEMENT[("N_in", "S_out")]].length_m + 5.0
+    crossing_s = (rq.clear_t_ns - (rq.arrive_t_ns + rq.headway_ns)) / S - CFG.late_tolerance_s
+    assert crossing_s == pytest.approx(kin.time_to_cover(
+        path_m, rq.min_line_speed_mps, a, VMAX), abs=1e-6)
+    assert (rm.clear_t_ns - rm.arrive_t_ns) / S - CFG.late_tolerance_s == pytest.approx(
+        path_m / VMAX, abs=1e-6)
