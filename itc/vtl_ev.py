@@ -217,14 +217,20 @@ class VtlEvController:
             self._vehicle_rev.get(v, -1) > slot.revision for v in slot.members))
 
     def _missed(self, tracks: dict[str, Track], t_ns: int) -> set[str]:
-        """Platoons whose leader did not cross within the late tolerance of its slot."""
+        """Platoons whose leader did not cross within the late tolerance of its slot, or
+        will not (held up on its way, say) while it can still stop: they are re-planned
+        now, not once the time has passed and the leader may be too close to stop."""
         late = _ns(self.cfg.late_tolerance_s)
         missed = set()
-        for pid in self.book.platoons:
+        for pid, platoon in self.book.platoons.items():
             slot = self.table.current.get(pid)
             if slot is None or pid in self._crossing:
                 continue
-            if t_ns > slot.arrive_ns + late:
+            leader = tracks.get(platoon.leader)
+            if t_ns > slot.arrive_ns + late or (
+                    leader is not None and platoon.leader in slot.members
+                    and self._late(leader, slot.member_time_ns(platoon.leader), t_ns)
+                    and kin.can_stop(leader.dist_m, leader.speed_mps, self.cfg.plan_decel_mps2)):
                 missed.add(pid)
         return missed
 
@@ -358,10 +364,16 @@ class VtlEvController:
         every member can reach its time, lane order holds, no conflicting block overlaps."""
         cfg = self.cfg
         h_ns = _ns(self._headway[platoon.movement])
+        held = self.table.current.get(platoon.platoon_id)
         for j, vid in enumerate(members):
             tr = tracks[vid]
-            reach = self._reach_s(tr)
-            if t_ns + _ns(reach + cfg.plan_slack_s) > arrive_ns + j * h_ns:
+            own_ns = arrive_ns + j * h_ns
+            if held is not None and vid in held.members and own_ns >= held.member_time_ns(vid):
+                # Driving to its time already (never early: its soonest arrival is about
+                # its time to go): it keeps a time no earlier while it is not late for it.
+                if self._late(tr, own_ns, t_ns):
+                    return None
+            elif t_ns + _ns(self._reach_s(tr) + cfg.plan_slack_s) > own_ns:
                 return None
         ahead = self.book.lane_predecessor(platoon, tracks)
         ahead_slot = self.table.current.get(ahead.platoon_id) if ahead is not None else None

@@ -1,8 +1,9 @@
 """The vtl-ev controller, driven step by step with hand-made beacons (no SUMO).
 
 A small harness stands in for the vehicles: each has an approach, an exit, a distance to
-the stop line and a constant speed; it beacons every step (unless unheard), keeps the
-newest Reservation addressed to it and reports that revision in its beacons.
+the stop line and a constant speed (or it drives the never-early law to its reservation);
+it beacons every step (unless unheard), keeps the newest
+Reservation addressed to it and reports that revision in its beacons.
 """
 
 from __future__ import annotations
@@ -49,6 +50,15 @@ class Car:
     rev: int = -1
     held: Reservation | None = None
     seq: int = 0
+    drives: bool = False  # with a reservation, it drives the never-early law to its time
+
+    def move(self, t_ns: int) -> None:
+        r = self.held
+        if self.drives and r is not None and self.dist >= 0:
+            own = r.arrive_t_ns + r.dest.index(self.vid) * r.headway_ns
+            wanted = kin.latest_speed(self.dist, (own - t_ns) / S, CFG.plan_accel_mps2, VMAX)
+            self.speed = min(wanted, self.speed + CFG.plan_accel_mps2 * DT)
+        self.dist -= self.speed * DT
 
     @property
     def movement(self) -> int | None:
@@ -98,7 +108,7 @@ class Junction:
         if check:
             self.check_no_conflicting_holdings()
         for car in self.cars.values():
-            car.dist -= car.speed * DT
+            car.move(t)
         self.k += 1
         return decision
 
@@ -326,9 +336,9 @@ def test_changed_platoon_gets_a_new_revision_that_its_members_confirm() -> None:
 
 def _ev_scene() -> Junction:
     return Junction(
-        Car("e1", "E_in", "W_out", 30.0, 0.0),
-        Car("w1", "W_in", "E_out", 80.0, 0.0),
-        Car("s1", "S_in", "N_out", 30.0, 0.0),  # S straight: no foe of the EV's N straight
+        Car("e1", "E_in", "W_out", 30.0, 0.0, drives=True),
+        Car("w1", "W_in", "E_out", 80.0, 0.0, drives=True),
+        Car("s1", "S_in", "N_out", 30.0, 0.0, drives=True),  # no foe of the EV's N straight
         Car("cw", "W_in", "S_out", 55.0, VMAX),  # W right turn, committed when the EV comes
     )
 
@@ -449,6 +459,41 @@ def test_a_follower_that_will_be_late_is_detached_while_it_can_still_stop() -> N
     # Detached before its own time passed: from rest it could not have made it.
     assert detached_at is not None and detached_at < due_b
     assert junction.latest("a").dest == ("a",)
+
+
+def test_a_leader_that_will_be_late_is_replanned_while_it_can_still_stop() -> None:
+    a = Car("a", "N_in", "S_out", 120.0, VMAX)
+    junction = Junction(a)
+    junction.step()
+    first = junction.latest("a")
+    a.speed = 3.0  # held up by a queue ahead: it will miss its time, and it can stop
+    while junction.t_ns < first.arrive_t_ns and junction.latest("a") == first:
+        junction.step()
+    again = junction.latest("a")
+    # Re-planned before its time came, while it could still stop: not once it had passed.
+    assert again.revision > first.revision and again.arrive_t_ns > first.arrive_t_ns
+    assert junction.t_ns < first.arrive_t_ns
+    assert kin.can_stop(a.dist, a.speed, CFG.plan_decel_mps2)
+
+
+def test_a_platoon_driving_to_its_time_keeps_it_when_a_car_joins() -> None:
+    """A leader on the never-early law is due about when it could arrive at the soonest:
+    a joiner does not make the platoon give up that time (no planning slack asked of it)."""
+    a = Car("a", "N_in", "S_out", 60.0, VMAX, drives=True)
+    junction = Junction(a)
+    junction.run(20)
+    before = junction.latest("a")
+    reach_s = kin.time_to_cover(a.dist, a.speed, CFG.plan_accel_mps2, VMAX)
+    assert reach_s + CFG.plan_slack_s > (before.arrive_t_ns - junction.t_ns) / S  # on time
+    junction.add(Car("b", "N_in", "S_out", a.dist + 10.0, VMAX))
+    junction.step()
+    after = junction.latest("a")
+    assert after.dest == ("a", "b") and after.revision > before.revision
+    assert after.arrive_t_ns == before.arrive_t_ns
+    b = junction.cars["b"]
+    reach_b = kin.time_to_cover(b.dist + b.speed * DT, b.speed, CFG.plan_accel_mps2, VMAX)
+    assert after.arrive_t_ns + after.headway_ns >= after.send_t_ns + _ns(
+        reach_b + CFG.plan_slack_s)  # the joiner is asked the slack
 
 
 def test_a_late_member_that_cannot_stop_grows_its_block_and_foes_move_away() -> None:
