@@ -76,9 +76,6 @@ class VtlEvController:
         self._headway = [config.member_headway_s + spacing_m * (
             1.0 / self.table.cap_of(m.index) - 1.0 / config.plan_max_speed_mps)
             for m in jmap.movements]
-        self._by_edge: dict[tuple[str, str], int] = {}
-        for m in jmap.movements:
-            self._by_edge.setdefault((m.from_edge, m.to_edge), m.index)
         self._revision = 0
         self._last_sent: dict[str, tuple[int, int]] = {}  # platoon -> (revision, t_ns)
         self._evs: dict[str, _Ev] = {}
@@ -95,10 +92,10 @@ class VtlEvController:
 
     # -- 1. tracks ------------------------------------------------------------------
     def _movement(self, lane_id: str, next_edge: str) -> int | None:
-        found = self._by_lane.get((lane_id, next_edge))
-        if found is None:
-            found = self._by_edge.get((lane_id.rsplit("_", 1)[0], next_edge))
-        return found
+        """The movement the vehicle takes from its lane; None on a lane that does not lead
+        to its next edge: it must change lanes first, and SUMO may brake it hard to do so
+        (seen: from 13.8 to 3.2 m/s in the last 20 m), so it is not planned until then."""
+        return self._by_lane.get((lane_id, next_edge))
 
     def _tracks(self, view: ItcView) -> dict[str, Track]:
         tracks: dict[str, Track] = {}

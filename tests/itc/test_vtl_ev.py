@@ -50,6 +50,7 @@ class Car:
     rev: int = -1
     held: Reservation | None = None
     seq: int = 0
+    lane: int = 0  # index on its edge: the test map's movements all start from lane 0
     drives: bool = False  # with a reservation, it drives the never-early law to its time
 
     def move(self, t_ns: int) -> None:
@@ -66,7 +67,8 @@ class Car:
 
     def beacon(self, t_ns: int) -> Beacon:
         self.seq += 1
-        return f.beacon(self.vid, self.seq, t_ns, station=self.station, lane_id=f"{self.edge}_0",
+        return f.beacon(self.vid, self.seq, t_ns, station=self.station,
+                        lane_id=f"{self.edge}_{self.lane}",
                         dist_to_stop_m=self.dist if self.dist >= 0 else -1.0,
                         speed_mps=self.speed, next_edge_id=self.to,
                         reservation_rev=self.rev)
@@ -210,6 +212,16 @@ def test_unknown_next_edge_gets_no_reservation() -> None:
     junction.run(10)
     dests = {v for r in junction.reservations() for v in r.dest}
     assert dests == {"c"}
+
+
+def test_vehicle_on_a_lane_that_does_not_lead_to_its_exit_waits_for_its_lane_change() -> None:
+    car = Car("a", "N_in", "S_out", 60.0, 10.0, lane=1)  # no movement from N_in_1 here
+    junction = Junction(car)
+    junction.run(5)
+    assert junction.reservations() == []
+    car.lane = 0  # changed lanes: now it is planned
+    junction.step()
+    assert junction.latest("a").dest == ("a",)
 
 
 def test_vehicle_beyond_the_zone_gets_no_reservation() -> None:
