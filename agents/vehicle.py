@@ -172,14 +172,18 @@ class VehicleAgent:
                 self._failsafe_counted = False
                 return self._arrival_speed(d, state.speed_mps, (my_t - step.t_ns) / NS_PER_S,
                                            self._line_speed(state.lane_id))
-            if self._committed or (not self._in_failsafe and stop_speed(
-                    d - cfg.stop_margin_m, cfg.failsafe_decel_mps2) < state.speed_mps):
+            cannot_stop = stop_speed(d - cfg.stop_margin_m,
+                                     cfg.failsafe_decel_mps2) < state.speed_mps
+            if cannot_stop and (self._committed or not self._in_failsafe):
                 # Fell late while on the plan, and can no longer stop before the line:
                 # braking would only crawl into the junction. It crosses at speed, in the
                 # shortest time; the ITC sees it in the beacons and keeps the junction
                 # clear for it. (A car already braking for the line keeps braking.)
                 self._committed = True
                 return cfg.speed_cap_mps
+            # Able to stop again (SUMO held it back: a car ahead, a lane change), it does:
+            # a late car that has come to a halt is not let into the junction on its own.
+            self._committed = False
         return self._failsafe_speed(step, state, d, out)
 
     def _arrival_speed(self, d: float, v: float, to_go_s: float, line_speed: float) -> float:

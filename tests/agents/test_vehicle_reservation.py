@@ -265,6 +265,22 @@ def test_late_on_its_plan_and_unable_to_stop_it_crosses_at_speed() -> None:
         assert drive.commanded == CFG.speed_cap_mps  # and it stays committed to cross
 
 
+def test_a_committed_car_that_was_held_to_a_halt_stops_and_stays() -> None:
+    # Committed (late, unable to stop), then SUMO holds it back to a halt before the line
+    # (a lane change it must make first): it does not cross late on its own, it waits.
+    drive = Drive(_agent(), 28.0, 10.0)
+    drive.step(_res(arrive_s=1.5, valid_s=10.0), move=False)
+    while drive.t_ns <= round(1.5 * S) + LATE:
+        drive.step(move=False)
+        drive.d -= 10.0 * DT
+    drive.step()
+    assert drive.commanded == CFG.speed_cap_mps  # committed
+    drive.d, drive.v = 0.5, 0.0  # held to a halt just before the line
+    for _ in range(30):
+        drive.step(move=False)
+    assert drive.commanded == 0.0 and drive.crossed_t_ns is None
+
+
 def test_late_but_able_to_stop_it_stops_before_the_line() -> None:
     drive = Drive(_agent(), 60.0, 10.0)
     drive.step(_res(arrive_s=1.0), move=False)  # far too soon: it cannot make it
