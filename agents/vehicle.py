@@ -82,16 +82,20 @@ class VehicleAgent:
         turns: dict[tuple[str, str], str],
         reservation_required: bool = False,
         line_speeds: dict[tuple[str, str], float] | None = None,
+        turn_lanes: frozenset[tuple[str, str]] | None = None,
     ) -> None:
         """reservation_required: the junction is unsignalled; cross only on a reservation.
         turns, line_speeds: the junction's map, per (inbound edge, outbound edge): the turn,
-        and the speed limit of its path through the junction (0 or none: the approach's)."""
+        and the speed limit of its path through the junction (0 or none: the approach's).
+        turn_lanes: the (inbound lane, outbound edge) pairs its movements start from (none:
+        every lane leads everywhere)."""
         self.agent_id = spawn.vehicle_id
         self.spawn = spawn
         self.config = config
         self.radio = Radio(spawn.vehicle_id, self.station_type)
         self._turns = turns
         self._line_speeds = line_speeds or {}
+        self._turn_lanes = turn_lanes
         self._step_ns = step_ns
         self._beacon_every = every_n_steps(1.0 / config.beacon_hz, step_ns)
         self._beacon_phase = spawn_k % self._beacon_every
@@ -101,6 +105,8 @@ class VehicleAgent:
         self._intent_lane = ""
         self._intent_value = ("", "")
         self._line_speed_mps = 0.0  # of the movement ahead (0: the approach's limit)
+        self._lane_leads_on = True  # the lane it is on leads to its next edge
+        self._void_rev = -1  # reservations up to this revision were given up
         self.reservation_required = reservation_required
         self._speed_mode_sent = False
         self._in_failsafe = False
@@ -135,7 +141,8 @@ class VehicleAgent:
 
     def valid_reservation(self, t_ns: int) -> Reservation | None:
         res = self.reservation
-        return res if res is not None and t_ns <= res.valid_until_ns else None
+        return res if (res is not None and t_ns <= res.valid_until_ns
+                       and res.revision > self._void_rev) else None
 
     def obey(self, step: StepInput, state: VehicleState, out: StepOutput) -> None:
         if self.reservation_required:
@@ -164,6 +171,15 @@ class VehicleAgent:
             self._in_failsafe = False
             self._committed = False
             return -1.0
+        self._intent(state.lane_id)
+        if not self._lane_leads_on:
+            # SUMO moved it to a lane that does not lead to its exit: its slot was for the
+            # lane it left, and to get back SUMO may brake it hard (it would cross late and
+            # slow). It gives the slot up and stops; the ITC plans it again from its lane.
+            if self.reservation is not None:
+                self._void_rev = max(self._void_rev, self.reservation.revision)
+            self._committed = False
+            return self._failsafe_speed(step, state, d, out)
         res = self.valid_reservation(step.t_ns)
         if res is not None:
             my_t = res.arrive_t_ns + res.dest.index(self.agent_id) * res.headway_ns
@@ -237,6 +253,9 @@ class VehicleAgent:
             self._intent_lane = lane_id
             self._intent_value = (next_edge, self._turns.get((edge, next_edge), ""))
             self._line_speed_mps = self._line_speeds.get((edge, next_edge), 0.0)
+            self._lane_leads_on = (self._turn_lanes is None
+                                   or (edge, next_edge) not in self._turns
+                                   or (lane_id, next_edge) in self._turn_lanes)
         return self._intent_value
 
     def beacon(self, t_ns: int, state: VehicleState) -> Beacon:

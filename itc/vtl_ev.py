@@ -326,7 +326,7 @@ class VtlEvController:
         last_ns = arrive_ns + (len(members) - 1) * h_ns
         last = tracks[members[-1]]
         # Never early, a member reaches the line at no less than its floor (kinematics):
-        # the slowest member's bounds every exit.
+        # the slowest member's floor bounds every exit.
         slow = min(kin.line_speed_floor(tracks[v].dist_m, tracks[v].speed_mps,
                                         cfg.plan_accel_mps2, cfg.plan_vehicle_decel_mps2, cap)
                    for v in members)

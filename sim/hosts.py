@@ -65,6 +65,7 @@ def build_host(spec: HostSpec) -> AgentHost:
         return AgentHost(spec.name, fixed_agents=[ItcAgent(spec.jmap, controller, cfg.itc)])
     turns = {(m.from_edge, m.to_edge): m.turn for m in spec.jmap.movements}
     line_speeds = {(m.from_edge, m.to_edge): m.speed_mps for m in spec.jmap.movements}
+    turn_lanes = frozenset((m.from_lane, m.to_edge) for m in spec.jmap.movements)
     # Static knowledge of the junction (its map says how it is controlled), not traffic.
     reservation = needs_reservation(cfg.controller)
 
@@ -73,7 +74,8 @@ def build_host(spec: HostSpec) -> AgentHost:
             return VtlPicVehicle(spawn, cfg.agents, cfg.step_ns, k, turns, spec.jmap,
                                  cfg.agents.vtl_pic)
         cls = EvAgent if spawn.station_type == "ev" else VehicleAgent
-        return cls(spawn, cfg.agents, cfg.step_ns, k, turns, reservation, line_speeds)
+        return cls(spawn, cfg.agents, cfg.step_ns, k, turns, reservation, line_speeds,
+                   turn_lanes)
 
     return AgentHost(spec.name, make_agent=make_vehicle)
 

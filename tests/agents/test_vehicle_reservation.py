@@ -42,6 +42,7 @@ class Drive:
         self.commanded = -1.0
         self.outs: list[StepOutput] = []
         self.crossed_t_ns: int | None = None
+        self.lane = "N_in_0"
 
     @property
     def t_ns(self) -> int:
@@ -49,7 +50,7 @@ class Drive:
 
     def step(self, *inbox: Frame, move: bool = True) -> StepOutput:
         state = f.state(self.agent.agent_id, dist_to_stop_m=self.d if self.d >= 0 else -1.0,
-                        speed_mps=self.v)
+                        speed_mps=self.v, lane_id=self.lane)
         out = self.agent.step(StepInput(self.k, self.t_ns, state, inbox))
         for cmd in out.commands:
             if isinstance(cmd, SetSpeed):
@@ -279,6 +280,28 @@ def test_a_committed_car_that_was_held_to_a_halt_stops_and_stays() -> None:
     for _ in range(30):
         drive.step(move=False)
     assert drive.commanded == 0.0 and drive.crossed_t_ns is None
+
+
+def test_moved_to_a_lane_that_does_not_lead_to_its_exit_it_gives_its_slot_up() -> None:
+    # Only N_in_0 leads to S_out. SUMO moves the car to N_in_1 (then back): the slot was
+    # for the lane it left, so it gives it up and stops; only a newer one lets it go.
+    agent = VehicleAgent(f.spawn("v1", route=("N_in", "S_out")), CFG, STEP, 0, TURNS,
+                         reservation_required=True,
+                         turn_lanes=frozenset({("N_in_0", "S_out")}))
+    drive = Drive(agent, 60.0, 10.0)
+    drive.step(_res(revision=3, arrive_s=8.0))
+    drive.step()
+    assert drive.beacon().reservation_rev == 3
+    drive.lane = "N_in_1"
+    for _ in range(150):
+        drive.step()
+    assert drive.beacon().reservation_rev == -1
+    assert drive.crossed_t_ns is None and drive.v == 0.0 and drive.commanded == 0.0
+    drive.lane = "N_in_0"  # back on its lane: the old slot stays given up
+    drive.step(_res(revision=3, arrive_s=20.0))  # a late copy of it changes nothing
+    assert drive.beacon().reservation_rev == -1 and drive.commanded == 0.0
+    drive.step(_res(revision=4, arrive_s=25.0))
+    assert drive.beacon().reservation_rev == 4
 
 
 def test_late_but_able_to_stop_it_stops_before_the_line() -> None:
