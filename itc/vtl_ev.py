@@ -226,8 +226,7 @@ class VtlEvController:
             leader = tracks.get(platoon.leader)
             if t_ns > slot.arrive_ns + late or (
                     leader is not None and platoon.leader in slot.members
-                    and self._late(leader, slot.member_time_ns(platoon.leader), t_ns)
-                    and kin.can_stop(leader.dist_m, leader.speed_mps, self.cfg.plan_decel_mps2)):
+                    and self._late_and_can_stop(leader, slot, t_ns)):
                 missed.add(pid)
         return missed
 
@@ -246,10 +245,15 @@ class VtlEvController:
         reach = self._reach_s(track)
         return t_ns + _ns(reach) > due_ns + _ns(cfg.late_tolerance_s)
 
+    def _late_and_can_stop(self, track: Track, slot: Slot, t_ns: int) -> bool:
+        """The member will miss its own time in the slot, and it can still stop before the
+        line (`plan_decel_mps2`): it is re-planned now, while that is safe."""
+        return (self._late(track, slot.member_time_ns(track.vehicle_id), t_ns)
+                and kin.can_stop(track.dist_m, track.speed_mps, self.cfg.plan_decel_mps2))
+
     def _detach_late_members(self, tracks: dict[str, Track], t_ns: int) -> None:
         """Followers that will miss their own time, while they can still stop, get a platoon
         of their own (and so a slot of their own); in a crossing platoon the leader too."""
-        decel = self.cfg.plan_decel_mps2
         for pid in sorted(self.book.platoons):
             slot = self.table.current.get(pid)
             platoon = self.book.platoons[pid]
@@ -257,9 +261,7 @@ class VtlEvController:
                 continue
             first_allowed = 0 if pid in self._crossing else 1  # a late leader: _missed
             gone = [v for v in platoon.members[first_allowed:] if v in tracks and (
-                    v not in slot.members or (
-                        self._late(tracks[v], slot.member_time_ns(v), t_ns)
-                        and kin.can_stop(tracks[v].dist_m, tracks[v].speed_mps, decel)))]
+                    v not in slot.members or self._late_and_can_stop(tracks[v], slot, t_ns))]
             if gone:
                 first = platoon.members.index(gone[0])
                 tail = platoon.members[first:]
