@@ -171,8 +171,7 @@ class VehicleAgent:
             self._in_failsafe = False
             self._committed = False
             return -1.0
-        self._intent(state.lane_id)
-        if not self._lane_leads_on:
+        if not self._lane_leads_to_exit(state.lane_id):
             # SUMO moved it to a lane that does not lead to its exit: its slot was for the
             # lane it left, and to get back SUMO may brake it hard (it would cross late and
             # slow). It gives the slot up and stops; the ITC plans it again from its lane.
@@ -235,6 +234,11 @@ class VehicleAgent:
 
     def next_edge(self, state: VehicleState) -> str:
         return self._intent(state.lane_id)[0]
+
+    def _lane_leads_to_exit(self, lane_id: str) -> bool:
+        """The lane it is on has a movement to its next edge (or the map does not say)."""
+        self._intent(lane_id)  # the cache holds it with the intent
+        return self._lane_leads_on
 
     def _line_speed(self, lane_id: str) -> float:
         """Speed limit of the path ahead through the junction, seen from a lane (0: the
