@@ -9,14 +9,15 @@ from __future__ import annotations
 
 import io
 import sys
-import time
 import tomllib
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pandas as pd
 import pytest
 
+from sim import sweep_ray
 from sim.cli import main
 from sim.sweep import (
     LOG_DIR,
@@ -30,7 +31,6 @@ from sim.sweep import (
     plan,
     run_sweep,
 )
-from sim.sweep_ray import CANCEL_WAIT_S
 from tests.sim.conftest import WALL_KEYS
 from tests.sim.test_sweep import mini_sweep, write
 
@@ -163,24 +163,36 @@ def _alive(pid: int) -> bool:
 
 
 @pytest.mark.slow
-def test_ray_interrupt_cancels_the_tasks_and_ends_their_runs(tmp_path: Path) -> None:
+def test_ray_interrupt_cancels_the_tasks_and_ends_their_runs(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     import ray
 
+    # Whether the cancelled tasks ended, or the wait for them timed out, is read from the
+    # wait itself (on a loaded machine the wall clock says little).
+    monkeypatch.setattr(sweep_ray, "CANCEL_WAIT_S", 120.0)
+    waits: list[tuple[int, int]] = []  # (ended, still running) at the cancel wait's return
+    real_wait = ray.wait
+
+    def spy_wait(refs: list[Any], **kwargs: Any) -> Any:
+        ready, not_ready = real_wait(refs, **kwargs)
+        if kwargs.get("timeout") == 120.0:
+            waits.append((len(ready), len(not_ready)))
+        return ready, not_ready
+
+    monkeypatch.setattr(ray, "wait", spy_wait)
     sleeper = write(tmp_path, SLEEPER, "sleeper.py")
     spec = parse_sweep({"base": {"profile": "smoke"}, "grid": {"seed": [1, 2]}},
                        "stop.toml", "stop")
     out = tmp_path / "stop"
-    interrupted_at: list[float] = []
 
     def ctrl_c(state: SweepProgress, outcome: RunOutcome | None) -> None:
         if outcome is not None:  # seed 1 has failed, seed 2 runs
-            interrupted_at.append(time.perf_counter())
             raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
         run_sweep(spec, out, workers=2, progress=ctrl_c, command=[sys.executable, str(sleeper)],
                   backend="ray")
-    assert time.perf_counter() - interrupted_at[0] < CANCEL_WAIT_S  # not left to time out
+    assert waits == [(1, 0)]  # the running task ended on its cancel, not left to time out
     assert not _alive(int((out / "sleeper.pid").read_text()))
     running = plan(spec)[1]
     assert (out / LOG_DIR / f"{running.name}.log").read_text().count("attempt") == 1
