@@ -278,8 +278,15 @@ class VtlEvController:
                 self._detached.update((vid, pid) for vid in tail)
 
     def _may_join(self, platoon: Platoon, newcomers: list[str]) -> bool:
-        """A vehicle detached from a platoon for being late does not join it again."""
-        return not any((vid, platoon.platoon_id) in self._detached for vid in newcomers)
+        """A vehicle detached from a platoon for being late does not join it again. A
+        platoon holding a slot takes newcomers only if the slot can take them too: its
+        leader, maybe slowing or stopped for its time, is not sent later by those behind
+        (seen: a leader stopped 20 m out, sent 16 s later by two that joined)."""
+        if any((vid, platoon.platoon_id) in self._detached for vid in newcomers):
+            return False
+        slot = self.table.current.get(platoon.platoon_id)
+        return slot is None or self._fit(platoon, platoon.members + newcomers, slot.arrive_ns,
+                                         self._tracks_now, self._t_now, []) is not None
 
     def _cover_committed_late(self, tracks: dict[str, Track], t_ns: int) -> None:
         """A member that is late and can no longer stop crosses anyway (at speed: the

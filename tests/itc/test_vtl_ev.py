@@ -301,8 +301,10 @@ def test_every_issued_slot_is_kinematically_reachable() -> None:
 
 def test_a_joiner_at_the_merge_gap_gets_a_reachable_member_time() -> None:
     """b joins a's platoon (gap 24.9 m <= merge_gap_m) at the cap speed: its own time,
-    a headway after a's, must not be before it can physically reach the line."""
-    junction = Junction(Car("a", "N_in", "S_out", 60.0, VMAX))
+    a headway after a's, must not be before it can physically reach the line. (a waits
+    for a foe first, so that its slot has room for b: see the test below.)"""
+    junction = Junction(Car("a", "N_in", "S_out", 60.0, VMAX),
+                        Car("f", "W_in", "E_out", 20.0, VMAX))
     junction.run(5)
     junction.add(Car("b", "N_in", "S_out", 83.0, VMAX))
     junction.run(3)
@@ -622,3 +624,20 @@ def test_an_old_beacon_is_taken_where_the_vehicle_is_now() -> None:
     assert track.dist_m == pytest.approx(20.0)
     assert kin.can_stop(26.0, 12.0, CFG.plan_decel_mps2)
     assert not kin.can_stop(track.dist_m, 12.0, CFG.plan_decel_mps2)
+
+
+def test_a_platoon_holding_a_slot_takes_a_joiner_only_if_the_slot_can_take_it() -> None:
+    """A leader stopped at the line keeps its time: a car queueing behind it that the
+    slot cannot take (a foe is due right after) gets a platoon of its own, instead of
+    sending the leader behind the foe."""
+    a = Car("a", "N_in", "S_out", 5.0, 0.0)
+    b = Car("b", "W_in", "E_out", 80.0, VMAX)  # a foe, planned right after a's block
+    junction = Junction(a, b)
+    junction.step()
+    before = junction.latest("a")
+    assert junction.latest("b").arrive_t_ns >= before.clear_t_ns  # b comes right after
+    junction.add(Car("c", "N_in", "S_out", a.dist + 8.0, 0.0))  # within the merge gap
+    junction.run(3)
+    assert junction.latest("a") == before  # a keeps its slot and its time
+    assert "a" not in junction.latest("c").dest  # c has a platoon and a slot of its own
+
