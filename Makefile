@@ -19,7 +19,7 @@ run: $(STAMP)
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/mypy comms itc agents
+	$(BIN)/mypy comms itc agents sim logs
 
 test: lint
 	$(BIN)/pytest

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 from collections import Counter
 from dataclasses import dataclass, field
+from typing import Any
 
 import msgspec
 
@@ -207,7 +208,8 @@ class Metrics:
             for bucket in buckets:
                 (bucket.waits_ev if vehicle.is_ev else bucket.waits_nonev).append(vehicle.wait_s)
         profile_s = sum(setup.segments_s)
-        out = {"run_name": setup.run_name, "controller": setup.controller, "seed": setup.seed}
+        out: dict[str, Any] = {"run_name": setup.run_name, "controller": setup.controller,
+                               "seed": setup.seed}
         out |= self._bucket_summary(self._run, self._t_ns / NS_PER_S, profile_s,
                                     self._wall_s.get(-1))
         # Throughput is over the profile's window: crossings in the drain do not count.

@@ -326,7 +326,7 @@ class Run:
                      t_ns: int, tx_json: list[bytes]) -> list[Frame]:
         """The frames of one host's Done; a malformed list or a foreign sender is rejected."""
         try:
-            frames: list[Frame] = wire.unpack_frames(done.frames)  # type: ignore[assignment]
+            frames = wire.unpack_frames(done.frames)
         except (msgspec.DecodeError, msgspec.ValidationError) as exc:
             log.warning("host %s sent malformed frames in step %d: %s", host, done.k, exc)
             self._reject(recorder, "malformed_frames", t_ns)
@@ -338,7 +338,7 @@ class Run:
             raw = bytes(done.frames).strip()[1:-1] if len(own) == len(frames) else (
                 wire.encode_frames(own)[1:-1])
             tx_json.append(raw)
-        return own
+        return list[Frame](own)
 
     @staticmethod
     def _may_command(host: str, cmd: wire.AnyCommand, roster: _Roster) -> bool:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import libsumo
 import sumolib
@@ -150,19 +151,20 @@ class SumoDriver:
             self._station_type_of[type_id] = "ev" if vclass == "emergency" else "car"
         return self._station_type_of[type_id]
 
-    def _state(self, vid: str, values: dict[int, object]) -> VehicleState:
-        x, y = values[libsumo.VAR_POSITION]  # type: ignore[misc]
-        lane = values[libsumo.VAR_LANE_ID]
-        lane_pos = values[libsumo.VAR_LANEPOSITION]
-        length = self._lane_length_m.get(lane)  # type: ignore[arg-type]
+    def _state(self, vid: str, values: dict[int, Any]) -> VehicleState:
+        """One vehicle's subscription results (libsumo's values are untyped)."""
+        x, y = values[libsumo.VAR_POSITION]
+        lane: str = values[libsumo.VAR_LANE_ID]
+        lane_pos: float = values[libsumo.VAR_LANEPOSITION]
+        length = self._lane_length_m.get(lane)
         return VehicleState(
-            vid, x, y,  # type: ignore[arg-type]
-            values[libsumo.VAR_SPEED],  # type: ignore[arg-type]
-            values[libsumo.VAR_ACCELERATION],  # type: ignore[arg-type]
-            values[libsumo.VAR_ANGLE],  # type: ignore[arg-type]
-            lane,  # type: ignore[arg-type]
-            lane_pos,  # type: ignore[arg-type]
-            NOT_ON_APPROACH if length is None else max(0.0, length - lane_pos),  # type: ignore[operator]
+            vid, x, y,
+            values[libsumo.VAR_SPEED],
+            values[libsumo.VAR_ACCELERATION],
+            values[libsumo.VAR_ANGLE],
+            lane,
+            lane_pos,
+            NOT_ON_APPROACH if length is None else max(0.0, length - lane_pos),
         )
 
     def _new_collisions(self) -> list[Collision]:
