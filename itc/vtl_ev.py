@@ -37,6 +37,13 @@ from itc.view import ItcView
 NS_PER_S = 1_000_000_000
 _EPS_S = 0.1  # smallest time-to-arrival used to derive a speed
 _MOVE_EARLIER_S = 0.5  # an EV slot is moved earlier only for a gain of at least this
+# An EV path waiting for its slot has an ideal that slides with the clock (a stopped
+# leader's soonest arrival is always the same time from now), and it gets the ideal only
+# once the platoons moved out of its way have confirmed their new slots. They are moved
+# past the ideal by this much more: past it as it will be by then. Else each is moved
+# again every step (0.1 s later each time), its slot of the step before still binding,
+# and the EV path never gets its ideal (seen: an EV's lane 15 s behind its ideal).
+_YIELD_MARGIN_S = 1.0
 _VEHICLE_LENGTH_M = 5.0  # assumed when the crossed vehicle's beacon is no longer at hand
 _MIN_GAP_M = 2.5  # SUMO's standstill gap: with the length, the spacing of platoon members
 
@@ -444,6 +451,9 @@ class VtlEvController:
         ideal: list[Slot] = []
         for p in ev_path:
             ideal.append(self._find_slot(p, tracks, t_ns, ideal, yielding))
+        margin = _ns(_YIELD_MARGIN_S)
+        ideal_kept = [replace(s, last_arrive_ns=s.last_arrive_ns + margin,
+                              clear_ns=s.clear_ns + margin) for s in ideal]
         # 2. The others: new, changed, missed, or in the way of an EV path.
         for p in others:
             slot = current.get(p.platoon_id)
@@ -452,7 +462,7 @@ class VtlEvController:
             if (slot is None or p.platoon_id in missed or self._overlaps(slot, ideal)
                     or self._behind_order(p, slot, tracks)
                     or self.table.conflict_shift(slot, p.platoon_id) > 0):  # a block grew
-                self._grant(p, self._find_slot(p, tracks, t_ns, ideal))
+                self._grant(p, self._find_slot(p, tracks, t_ns, ideal_kept))
             elif p.changed:
                 self._replan(p, tracks, t_ns, ideal, keep_time=True)
             p.changed = False

@@ -641,3 +641,21 @@ def test_a_platoon_holding_a_slot_takes_a_joiner_only_if_the_slot_can_take_it() 
     assert junction.latest("a") == before  # a keeps its slot and its time
     assert "a" not in junction.latest("c").dest  # c has a platoon and a slot of its own
 
+
+def test_a_platoon_moved_out_of_a_waiting_ev_paths_way_is_moved_once() -> None:
+    """The EV's lane is led by a stopped car: its ideal slides with the clock. The foe
+    moved out of its way is moved past it once, and the lane gets its ideal."""
+    f1 = Car("f1", "W_in", "E_out", 70.0, VMAX)
+    junction = Junction(f1)
+    junction.step()
+    junction.add(Car("a", "N_in", "S_out", 15.0, 0.0))  # stopped: waits for its slot
+    junction.step()
+    before = junction.latest("a")
+    assert before.arrive_t_ns >= junction.latest("f1").clear_t_ns  # behind the foe
+    junction.add(Car("x9", "N_in", "S_out", 60.0, 0.0, station="ev"))
+    junction.run(20)
+    moved = {r.revision for r in junction.reservations() if "f1" in r.dest}
+    assert len(moved) == 2  # its first slot, then one move out of the EV's way
+    now = junction.latest("a")
+    assert now.arrive_t_ns < before.arrive_t_ns  # the EV's lane goes first
+    _check_reachable(junction)
