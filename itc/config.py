@@ -99,6 +99,12 @@ class ItcConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     # EV priority ends at the latest once the EV has not been heard on its approach (nor
     # asking) for this long: it is gone and its EvClear was lost.
     ev_timeout_s: float = 60.0
+    # An EV heard this close to the stop line but beyond the zone already has its lane's
+    # platoons go first: at high volumes the queue ahead of it reaches out of the zone.
+    # 0 (or anything up to zone_radius_m): EV priority starts in the zone, as in the
+    # paper. 300 m, the radio's reach (channel.range_m), gives EVs the most; it costs the
+    # others (docs/vtl-ev.md has the figures).
+    ev_lane_priority_m: float = 0.0
 
     def __post_init__(self) -> None:
         _positive(self, "zone_radius_m", "view_timeout_s", "spat_interval_s", "merge_gap_m",
@@ -111,6 +117,7 @@ class ItcConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
         if self.split_gap_m < self.merge_gap_m:
             raise ValueError(f"split_gap_m ({self.split_gap_m}) must be >= merge_gap_m "
                              f"({self.merge_gap_m})")
-        for name in ("clearance_buffer_s", "plan_slack_s", "late_tolerance_s", "zone_margin_m"):
+        for name in ("clearance_buffer_s", "plan_slack_s", "late_tolerance_s", "zone_margin_m",
+                     "ev_lane_priority_m"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")

@@ -92,6 +92,7 @@ class VtlEvController:
         self._light_shown = False
         self.ended: list[dict[str, object]] = []  # platoons ended since the last step
         self._tracks_now: dict[str, Track] = {}
+        self._far_evs: dict[str, Track] = {}  # EVs heard beyond the zone, on a known path
         self._vehicle_rev: dict[str, int] = {}  # newest reservation revision each reports
         self._ended_evs: set[str] = set()
         self._detached: set[tuple[str, str]] = set()  # (vehicle, platoon it was late for)
@@ -105,13 +106,14 @@ class VtlEvController:
         return self._by_lane.get((lane_id, next_edge))
 
     def _tracks(self, view: ItcView) -> dict[str, Track]:
+        """The vehicles in the zone, and apart (`_far_evs`) the EVs heard beyond it
+        within `ev_lane_priority_m`."""
         tracks: dict[str, Track] = {}
+        self._far_evs = {}
         for vid, heard in view.vehicles.items():
             b = heard.beacon
             if b.dist_to_stop_m < 0:
                 self._member_crossed.add(vid)
-                continue
-            if b.dist_to_stop_m > self.cfg.zone_radius_m:
                 continue
             movement = self._movement(b.lane_id, b.next_edge_id)
             if movement is None:
@@ -119,8 +121,12 @@ class VtlEvController:
             # The beacon may be old (lost ones since): where it is now, at that speed.
             age_s = max(heard.age_ns(view.t_ns), 0) / NS_PER_S
             dist_m = max(b.dist_to_stop_m - b.speed_mps * age_s, 0.0)
-            tracks[vid] = Track(vid, b.lane_id, movement, dist_m, b.speed_mps,
-                                b.length_m, heard.is_ev, b.reservation_rev)
+            track = Track(vid, b.lane_id, movement, dist_m, b.speed_mps,
+                          b.length_m, heard.is_ev, b.reservation_rev)
+            if b.dist_to_stop_m <= self.cfg.zone_radius_m:
+                tracks[vid] = track
+            elif heard.is_ev and b.dist_to_stop_m <= self.cfg.ev_lane_priority_m:
+                self._far_evs[vid] = track
         return tracks
 
     # -- 2. EVs ---------------------------------------------------------------------
@@ -129,7 +135,7 @@ class VtlEvController:
         """Returns True when an EV became active (everything not frozen is re-planned)."""
         t = view.t_ns
         became_active = False
-        on_approach = {vid for vid, tr in tracks.items() if tr.is_ev}
+        on_approach = {vid for vid, tr in tracks.items() if tr.is_ev} | self._far_evs.keys()
         requesting = {r.sender_id for r in view.new_ev_requests}
         # Seen approaching again, or a new request after its clear: a new passage.
         self._ended_evs -= on_approach | requesting
@@ -138,10 +144,11 @@ class VtlEvController:
             if ev_id not in self._evs:
                 self._evs[ev_id] = _Ev(heard_ns=t)
                 became_active = True
-            if ev_id in tracks:
+            seen = tracks.get(ev_id) or self._far_evs.get(ev_id)
+            if seen is not None:
                 self._evs[ev_id].seen_on_approach = True
-                self._evs[ev_id].lane_id = tracks[ev_id].lane_id
-            if ev_id in tracks or ev_id in requesting:
+                self._evs[ev_id].lane_id = seen.lane_id
+            if seen is not None or ev_id in requesting:
                 self._evs[ev_id].heard_ns = t
         for request in view.new_ev_requests:
             if self._acked.get(request.sender_id, -1) < request.seq:
@@ -420,17 +427,23 @@ class VtlEvController:
         self._grant(platoon, self._find_slot(platoon, tracks, t_ns, extra))
 
     def _ev_paths(self, tracks: dict[str, Track]) -> list[Platoon]:
-        """Platoons holding an active EV and those ahead of it on its lane, EVs by arrival."""
-        evs = sorted((tr for vid, tr in tracks.items() if vid in self._evs),
-                     key=lambda tr: (self._reach_s(tr), tr.vehicle_id))
+        """Platoons holding an active EV and those ahead of it on its lane, EVs by arrival.
+
+        An EV heard beyond the zone (within `ev_lane_priority_m`) has all of its lane's
+        platoons ahead of it: at high volumes the queue reaches out of the zone, and an
+        EV that found it there waited behind it for as long as the lane took to be served
+        in turn (seen: 40 s, 239 m from the line behind 27 stopped cars)."""
+        seen = [tr for vid, tr in tracks.items() if vid in self._evs]
+        seen += [tr for vid, tr in self._far_evs.items() if vid in self._evs]
+        evs = sorted(seen, key=lambda tr: (self._reach_s(tr), tr.vehicle_id))
         path: list[Platoon] = []
         for ev in evs:
             own = self.book.platoon_of(ev.vehicle_id)
-            if own is None:
+            if own is None and ev.vehicle_id not in self._far_evs:
                 continue
+            reach_m = tracks[own.leader].dist_m if own is not None else ev.dist_m
             ahead = [p for p in self.book.platoons.values()
-                     if p.lane_id == own.lane_id
-                     and tracks[p.leader].dist_m <= tracks[own.leader].dist_m]
+                     if p.lane_id == ev.lane_id and tracks[p.leader].dist_m <= reach_m]
             for p in sorted(ahead, key=lambda p: tracks[p.leader].dist_m):
                 if p not in path:
                     path.append(p)

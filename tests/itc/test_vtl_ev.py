@@ -659,3 +659,34 @@ def test_a_platoon_moved_out_of_a_waiting_ev_paths_way_is_moved_once() -> None:
     now = junction.latest("a")
     assert now.arrive_t_ns < before.arrive_t_ns  # the EV's lane goes first
     _check_reachable(junction)
+
+
+def _ev_beyond_the_zone(cfg: ItcConfig) -> tuple[Junction, Reservation]:
+    """A foe holds the first slot; the EV's lane is led by a stopped car planned behind
+    it and queued up to the zone's edge; the EV is heard 50 m beyond."""
+    junction = Junction(Car("f1", "W_in", "E_out", 70.0, VMAX), cfg=cfg)
+    junction.step()
+    junction.add(Car("a", "N_in", "S_out", 15.0, 0.0),  # the head of the EV's lane
+                 Car("q", "N_in", "S_out", CFG.zone_radius_m - 10.0, 0.0))  # its tail
+    junction.step()
+    before = junction.latest("a")
+    assert before.arrive_t_ns >= junction.latest("f1").clear_t_ns  # behind the foe
+    junction.add(Car("x9", "N_in", "S_out", CFG.zone_radius_m + 50.0, 0.0, station="ev"))
+    junction.run(11)
+    assert not [r for r in junction.reservations() if "x9" in r.dest]  # no slot out there
+    _check_reachable(junction)
+    return junction, before
+
+
+def test_an_ev_heard_beyond_the_zone_has_its_lane_served_first() -> None:
+    """At high volumes the queue ahead of an EV reaches out of the zone: an EV heard there
+    (within ev_lane_priority_m) already has the platoons of its lane go first."""
+    junction, before = _ev_beyond_the_zone(
+        msgspec.structs.replace(CFG, ev_lane_priority_m=300.0))
+    assert junction.latest("a").arrive_t_ns < before.arrive_t_ns  # its lane goes first
+
+
+def test_by_default_ev_priority_starts_in_the_zone() -> None:
+    junction, before = _ev_beyond_the_zone(CFG)
+    assert CFG.ev_lane_priority_m == 0.0
+    assert junction.latest("a") == before  # the lane keeps its turn
