@@ -115,6 +115,10 @@ class VtlEvController:
             if b.dist_to_stop_m < 0:
                 self._member_crossed.add(vid)
                 continue
+            in_zone = b.dist_to_stop_m <= self.cfg.zone_radius_m
+            if not in_zone and not (heard.is_ev
+                                    and b.dist_to_stop_m <= self.cfg.ev_lane_priority_m):
+                continue
             movement = self._movement(b.lane_id, b.next_edge_id)
             if movement is None:
                 continue  # unknown intention: no slot, the vehicle stops (fail-safe)
@@ -123,10 +127,7 @@ class VtlEvController:
             dist_m = max(b.dist_to_stop_m - b.speed_mps * age_s, 0.0)
             track = Track(vid, b.lane_id, movement, dist_m, b.speed_mps,
                           b.length_m, heard.is_ev, b.reservation_rev)
-            if b.dist_to_stop_m <= self.cfg.zone_radius_m:
-                tracks[vid] = track
-            elif heard.is_ev and b.dist_to_stop_m <= self.cfg.ev_lane_priority_m:
-                self._far_evs[vid] = track
+            (tracks if in_zone else self._far_evs)[vid] = track
         return tracks
 
     # -- 2. EVs ---------------------------------------------------------------------
@@ -441,9 +442,9 @@ class VtlEvController:
             own = self.book.platoon_of(ev.vehicle_id)
             if own is None and ev.vehicle_id not in self._far_evs:
                 continue
-            reach_m = tracks[own.leader].dist_m if own is not None else ev.dist_m
+            from_m = tracks[own.leader].dist_m if own is not None else ev.dist_m
             ahead = [p for p in self.book.platoons.values()
-                     if p.lane_id == ev.lane_id and tracks[p.leader].dist_m <= reach_m]
+                     if p.lane_id == ev.lane_id and tracks[p.leader].dist_m <= from_m]
             for p in sorted(ahead, key=lambda p: tracks[p.leader].dist_m):
                 if p not in path:
                     path.append(p)
