@@ -1,8 +1,6 @@
 """End to end: the vtl-ev controller on the smoke ramp (SUMO, agents, radio, recording).
 
-What these check holds today; what the issue asks and does not hold yet (EV never
-stopping at every volume, lower waits and no lower throughput than `fixed`) is
-measured and reported in the issue, not asserted here.
+The issue's own check (`short`, seeds 1 and 2, against `fixed`) is test_vtl_ev_issue.py.
 """
 
 from __future__ import annotations
