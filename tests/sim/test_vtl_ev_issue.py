@@ -1,35 +1,49 @@
 """End to end, the issue's own check: `short` profile, seeds 1 and 2, against `fixed`.
 
-`vtl run` as a user makes it (its default drain). What is asserted holds on both seeds;
-the issue's EV target (mean wait below 0.5 s) does not and is not asserted: the EVs
-that wait do so queued beyond the control zone at 1600 pcu/lane/h, where the demand is
-about twice what the junction can serve (docs/vtl-ev.md, "What is not met").
+`vtl run` as a user makes it (its defaults), the runs made by `vtl sweep` two at a time.
+What is asserted holds on both seeds; the issue's EV target (mean wait below 0.5 s) does
+not and is not asserted: the EVs that wait do so queued beyond the control zone behind
+the backlog of 1600 pcu/lane/h, a demand about twice what the junction can serve
+(docs/vtl-ev.md, "What the issue asks and is not met yet").
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import json
+from pathlib import Path
 
 import pytest
 
-from sim.config import RunConfig
-from tests.sim.conftest import CliRun
+from sim.cli import main
 
 pytestmark = pytest.mark.slow
 
 SEEDS = (1, 2)
 
 
-def _short(smoke_run: Callable[..., CliRun], controller: str, seed: int,
-           *extra: str) -> dict:
-    return smoke_run("--controller", controller, "--profile", "short", "--seed", str(seed),
-                     "--set", f"drain_s={RunConfig().drain_s}", *extra).summary
+def _sweep(out: Path, grid: str, base: str = "") -> dict[tuple[str, int], dict]:
+    """The summaries of a sweep of the `short` profile, by (controller, seed)."""
+    spec = out.with_suffix(".toml")
+    spec.write_text(f'name = "{out.name}"\n[base]\nprofile = "short"\n{base}\n[grid]\n{grid}\n')
+    assert main(["sweep", str(spec), "--out", str(out), "--workers", "2", "-q"]) == 0
+    summaries = [json.loads(p.read_text()) for p in sorted(out.glob("*/summary.json"))]
+    return {(s["controller"], s["seed"]): s for s in summaries}
 
 
 @pytest.fixture(scope="module")
-def runs(smoke_run: Callable[..., CliRun]) -> dict[tuple[str, int], dict]:
-    return {(controller, seed): _short(smoke_run, controller, seed)
-            for controller in ("vtl-ev", "fixed") for seed in SEEDS}
+def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[tuple[str, int], dict]:
+    runs = _sweep(tmp_path_factory.mktemp("issue") / "perfect",
+                  f'controller = ["vtl-ev", "fixed"]\nseed = {list(SEEDS)}')
+    assert len(runs) == 4
+    return runs
+
+
+@pytest.fixture(scope="module")
+def lossy(tmp_path_factory: pytest.TempPathFactory) -> dict[tuple[str, int], dict]:
+    runs = _sweep(tmp_path_factory.mktemp("issue") / "lossy", f"seed = {list(SEEDS)}",
+                  'controller = "vtl-ev"\n"channel.loss" = 0.2')
+    assert len(runs) == 2
+    return runs
 
 
 @pytest.mark.parametrize("seed", SEEDS)
@@ -45,9 +59,8 @@ def test_vtl_ev_beats_fixed_with_the_same_seed(runs: dict, seed: int) -> None:
 
 
 @pytest.mark.parametrize("seed", SEEDS)
-def test_no_collision_on_short_with_twenty_percent_loss(
-        smoke_run: Callable[..., CliRun], seed: int) -> None:
-    s = _short(smoke_run, "vtl-ev", seed, "--loss", "0.2")
+def test_no_collision_on_short_with_twenty_percent_loss(lossy: dict, seed: int) -> None:
+    s = lossy[("vtl-ev", seed)]
     assert s["radio"]["dropped_by_reason"].get("loss", 0) > 0
     assert s["collisions"] == 0
     assert isinstance(s["failsafe_stops"], int)  # counted, the whole run and per segment
