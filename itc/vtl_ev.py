@@ -59,7 +59,6 @@ def _ns(s: float) -> int:
 @dataclass
 class _Ev:
     heard_ns: int  # last heard on its approach (beacon) or asking (EvRequest)
-    lane_id: str = ""
     seen_on_approach: bool = False
 
 
@@ -145,11 +144,10 @@ class VtlEvController:
             if ev_id not in self._evs:
                 self._evs[ev_id] = _Ev(heard_ns=t)
                 became_active = True
-            seen = tracks.get(ev_id) or self._far_evs.get(ev_id)
-            if seen is not None:
+            seen = ev_id in tracks or ev_id in self._far_evs
+            if seen:
                 self._evs[ev_id].seen_on_approach = True
-                self._evs[ev_id].lane_id = seen.lane_id
-            if seen is not None or ev_id in requesting:
+            if seen or ev_id in requesting:
                 self._evs[ev_id].heard_ns = t
         for request in view.new_ev_requests:
             if self._acked.get(request.sender_id, -1) < request.seq:
