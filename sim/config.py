@@ -70,6 +70,39 @@ FLEETS: dict[str, dict[str, float]] = {
 }
 
 
+def _check_vtl_ev_fleet(cfg: RunConfig) -> None:
+    """The vtl-ev planner bounds every slot with the fleet it assumes (`itc.plan_*`), and
+    the vehicles drive to their slots with `agents.*`: both must hold for the vehicles
+    the demand makes, or the results are wrong without a sign of it (seen: vehicles with
+    an accel of 1.8 m/s^2 under the plan's 2.6 gave 337 pcu/lane/h instead of 492)."""
+    itc, agents = cfg.itc, cfg.agents
+    if agents.speed_cap_mps > itc.plan_max_speed_mps:
+        raise ValueError(
+            f"agents.speed_cap_mps ({agents.speed_cap_mps}) must not exceed "
+            f"itc.plan_max_speed_mps ({itc.plan_max_speed_mps}): the ITC's slots assume no "
+            "vehicle is faster; raise itc.plan_max_speed_mps with it")
+    limit = cfg.scenario.speed_limit_mps
+    if not cfg.network.net_file and limit > agents.speed_cap_mps:
+        raise ValueError(
+            f"scenario.speed_limit_mps ({limit}) is above agents.speed_cap_mps "
+            f"({agents.speed_cap_mps}): vtl-ev's vehicles would be held below the limit; set "
+            f"agents.speed_cap_mps and itc.plan_max_speed_mps to {limit} as well")
+    for name in ("car", "ev"):
+        vtype = getattr(cfg.demand, name)
+        if vtype.accel_mps2 < itc.plan_accel_mps2:
+            raise ValueError(
+                f"demand.{name}.accel_mps2 ({vtype.accel_mps2}) is below "
+                f"itc.plan_accel_mps2 ({itc.plan_accel_mps2}): the ITC would plan on "
+                f"acceleration the vehicles do not have; set itc.plan_accel_mps2 and "
+                f"agents.go_accel_mps2 to {vtype.accel_mps2}")
+        if vtype.decel_mps2 > itc.plan_vehicle_decel_mps2:
+            raise ValueError(
+                f"demand.{name}.decel_mps2 ({vtype.decel_mps2}) is above "
+                f"itc.plan_vehicle_decel_mps2 ({itc.plan_vehicle_decel_mps2}): the ITC's "
+                f"lowest speeds at the line assume no vehicle brakes harder; set "
+                f"itc.plan_vehicle_decel_mps2 and agents.turn_decel_mps2 to {vtype.decel_mps2}")
+
+
 class RunConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     controller: str = "fixed"
     profile: str = "short"
@@ -114,6 +147,8 @@ class RunConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
                 f"itc.zone_radius_m ({self.itc.zone_radius_m}) must be below "
                 f"scenario.leg_length_m ({self.scenario.leg_length_m})"
             )
+        if self.controller == "vtl-ev":
+            _check_vtl_ev_fleet(self)
 
     @property
     def step_ns(self) -> int:

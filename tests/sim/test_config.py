@@ -41,3 +41,22 @@ def test_bad_fleet_values_are_one_line_errors(sets: list[str], message: str) -> 
     with pytest.raises(ConfigError, match=message) as info:
         resolve_config(sets=sets)
     assert "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize(("sets", "message"), [
+    (["agents.speed_cap_mps=16"], "agents.speed_cap_mps .* must not exceed itc.plan_max_speed"),
+    (["scenario.speed_limit_mps=16.67"], "set agents.speed_cap_mps and itc.plan_max_speed_mps"),
+    (["demand.car.accel_mps2=1.8"], "demand.car.accel_mps2 .* is below itc.plan_accel_mps2"),
+    (["demand.ev.decel_mps2=6"], "demand.ev.decel_mps2 .* is above itc.plan_vehicle_decel"),
+])
+def test_vtl_ev_refuses_a_fleet_its_plan_does_not_assume(sets: list[str], message: str) -> None:
+    with pytest.raises(ConfigError, match=message) as info:
+        resolve_config(sets=['controller="vtl-ev"', *sets])
+    assert "\n" not in str(info.value)
+    resolve_config(sets=sets)  # the other controllers plan nothing on them
+
+
+def test_vtl_ev_takes_a_faster_limit_with_the_caps_raised_too() -> None:
+    cfg = resolve_config(sets=['controller="vtl-ev"', "scenario.speed_limit_mps=16.67",
+                               "agents.speed_cap_mps=16.67", "itc.plan_max_speed_mps=16.67"])
+    assert cfg.agents.speed_cap_mps == cfg.scenario.speed_limit_mps
