@@ -7,6 +7,11 @@ recomputed from its log are the same by construction. Definitions:
 - waiting time: time a vehicle spends at speed < 0.1 m/s from departure to
   arrival (or to the end of the run); mean over the vehicles that departed in
   a segment, EVs and non-EVs apart (null when there are none).
+- time loss: SUMO's timeLoss of a vehicle when last seen (time lost against driving
+  at the highest speed its lanes allow it; waiting included, so never less than the
+  waiting time); mean over the same vehicles as the waiting time. A vehicle that slows
+  down for its slot instead of stopping loses time without waiting: the two together
+  say how much of a delay is spent at a standstill (null in logs made before it).
 - queue: vehicles on the approaches within the control zone that have not
   crossed the stop line, sampled each simulated second; `mean_halting_veh`
   counts those of them at speed < 0.1 m/s.
@@ -35,6 +40,7 @@ QUEUE_SAMPLE_NS = NS_PER_S  # the queue is sampled once per simulated second
 
 SUMMARY_KEYS = (
     "sim_time_s", "departed", "arrived", "mean_wait_s_ev", "mean_wait_s_nonev",
+    "mean_time_loss_s_ev", "mean_time_loss_s_nonev",
     "mean_queue_veh", "mean_halting_veh", "throughput_pcu_ln_h", "collisions",
     "frames_sent", "frames_delivered", "frames_dropped", "wall_s", "rtf",
 )
@@ -48,6 +54,8 @@ class _Bucket:
     arrived: int = 0
     waits_ev: list[float] = field(default_factory=list)
     waits_nonev: list[float] = field(default_factory=list)
+    losses_ev: list[float] = field(default_factory=list)
+    losses_nonev: list[float] = field(default_factory=list)
     queue_samples: list[int] = field(default_factory=list)
     halting_samples: list[int] = field(default_factory=list)
     crossed_pcu: float = 0.0
@@ -65,6 +73,7 @@ class _Vehicle:
     is_ev: bool
     pcu: float
     wait_s: float = 0.0
+    time_loss_s: float = 0.0
     approaching: bool = False
 
 
@@ -87,6 +96,7 @@ class Metrics:
         self._drop_reasons: Counter[str] = Counter()
         self._rejected: Counter[str] = Counter()
         self._latency_sum_ns = 0
+        self._has_time_loss = False  # logs made before it was recorded have none
 
     # -- the sink ---------------------------------------------------------------
     def __call__(self, topic: str, record: msgspec.Struct, t_ns: int) -> None:
@@ -130,10 +140,19 @@ class Metrics:
         crossed = 0.0
         queue = halting = 0
         zone = self.setup.zone_radius_m
-        for vid, speed, dist in zip(rec.ids, rec.speed_mps, rec.dist_to_stop_m, strict=True):
+        losses = rec.time_loss_s
+        if losses:
+            if len(losses) != len(rec.ids):
+                raise ValueError(f"ground truth of step {rec.k}: {len(losses)} time losses "
+                                 f"for {len(rec.ids)} vehicles")
+            self._has_time_loss = True
+        for i, (vid, speed, dist) in enumerate(zip(rec.ids, rec.speed_mps, rec.dist_to_stop_m,
+                                                   strict=True)):
             vehicle = self._vehicles.get(vid)
             if vehicle is None:
                 continue
+            if losses:
+                vehicle.time_loss_s = losses[i]
             if speed < HALT_SPEED_MPS:
                 vehicle.wait_s += step_s
             if dist >= 0:
@@ -207,6 +226,9 @@ class Metrics:
                                      else [])
             for bucket in buckets:
                 (bucket.waits_ev if vehicle.is_ev else bucket.waits_nonev).append(vehicle.wait_s)
+                if self._has_time_loss:
+                    (bucket.losses_ev if vehicle.is_ev else bucket.losses_nonev).append(
+                        vehicle.time_loss_s)
         profile_s = sum(setup.segments_s)
         out: dict[str, Any] = {"run_name": setup.run_name, "controller": setup.controller,
                                "seed": setup.seed}
@@ -248,6 +270,8 @@ class Metrics:
             "arrived": b.arrived,
             "mean_wait_s_ev": _mean(b.waits_ev),
             "mean_wait_s_nonev": _mean(b.waits_nonev),
+            "mean_time_loss_s_ev": _mean(b.losses_ev),
+            "mean_time_loss_s_nonev": _mean(b.losses_nonev),
             "evs": len(b.waits_ev),
             "mean_queue_veh": _mean(b.queue_samples),
             "mean_halting_veh": _mean(b.halting_samples),

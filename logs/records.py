@@ -40,6 +40,9 @@ class GroundTruth(msgspec.Struct, frozen=True, kw_only=True):
     lane_id: list[str]
     lane_pos_m: list[float]
     dist_to_stop_m: list[float]  # -1 off the junction's approaches
+    # SUMO's time loss of each vehicle since it departed, s: the time lost against driving
+    # at the highest speed its lanes allow it, waiting included. Empty in older logs.
+    time_loss_s: list[float] = msgspec.field(default_factory=list)
 
 
 class Departed(msgspec.Struct, frozen=True, kw_only=True):

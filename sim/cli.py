@@ -73,6 +73,7 @@ def _fmt(value: object) -> str:
 TABLE_KEYS = (
     ("pcu_per_lane_h", "pcu/ln/h"), ("departed", "departed"), ("arrived", "arrived"),
     ("mean_wait_s_ev", "wait EV s"), ("mean_wait_s_nonev", "wait non-EV s"),
+    ("mean_time_loss_s_ev", "loss EV s"), ("mean_time_loss_s_nonev", "loss non-EV s"),
     ("mean_queue_veh", "queue veh"), ("throughput_pcu_ln_h", "thru pcu/ln/h"),
     ("collisions", "collisions"), ("frames_sent", "frames tx"),
     ("frames_delivered", "delivered"), ("frames_dropped", "dropped"), ("rtf", "rtf"),

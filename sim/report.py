@@ -56,6 +56,10 @@ class MetricFigure:
 FIGURES = (
     MetricFigure("mean_wait_s_nonev", "wait_nonev.png", "Mean waiting time of non-EVs", "s"),
     MetricFigure("mean_wait_s_ev", "wait_ev.png", "Mean waiting time of EVs", "s"),
+    # The delay in full: a vehicle that slows down for its slot loses time without waiting.
+    MetricFigure("mean_time_loss_s_nonev", "time_loss_nonev.png", "Mean time loss of non-EVs",
+                 "s"),
+    MetricFigure("mean_time_loss_s_ev", "time_loss_ev.png", "Mean time loss of EVs", "s"),
     MetricFigure("mean_queue_veh", "queue.png", "Mean queue length", "vehicles"),
     MetricFigure("throughput_pcu_ln_h", "throughput.png", "Throughput", "pcu/lane/h"),
 )

@@ -34,6 +34,7 @@ _VARS = (
     libsumo.VAR_ANGLE,
     libsumo.VAR_LANE_ID,
     libsumo.VAR_LANEPOSITION,
+    libsumo.VAR_TIMELOSS,  # for the metrics only: no agent is told it
 )
 NOT_ON_APPROACH = -1.0
 
@@ -52,6 +53,7 @@ class StepTruth:
     arrived: list[str]
     states: list[VehicleState]
     collisions: list[Collision]  # new vehicle pairs only
+    time_loss_s: list[float]  # SUMO's time loss of each vehicle in `states` so far
 
     def ground_truth(self) -> GroundTruth:
         s = self.states
@@ -66,6 +68,7 @@ class StepTruth:
             lane_id=[v.lane_id for v in s],
             lane_pos_m=[v.lane_pos_m for v in s],
             dist_to_stop_m=[v.dist_to_stop_m for v in s],
+            time_loss_s=self.time_loss_s,
         )
 
 
@@ -131,8 +134,11 @@ class SumoDriver:
         departed = [self._spawn(vid) for vid in departed_ids]
         arrived = list(libsumo.simulation.getArrivedIDList())
         results = libsumo.vehicle.getAllSubscriptionResults()
-        states = [self._state(vid, results[vid]) for vid in sorted(results)]
-        return StepTruth(self._k, t_ns, departed, arrived, states, self._new_collisions())
+        ids = sorted(results)
+        states = [self._state(vid, results[vid]) for vid in ids]
+        losses = [float(results[vid][libsumo.VAR_TIMELOSS]) for vid in ids]
+        return StepTruth(self._k, t_ns, departed, arrived, states, self._new_collisions(),
+                         losses)
 
     def _spawn(self, vid: str) -> Spawn:
         type_id = libsumo.vehicle.getTypeID(vid)

@@ -39,6 +39,8 @@ def synthetic(controllers: tuple[str, ...] = ("fixed", "vtl-ev"), seeds: int = 3
                 for i, v in enumerate(VOLUMES):
                     rows.append({"run_name": name, "segment": i, "pcu_per_lane_h": v,
                                  "mean_wait_s_nonev": 1.0 * seed, "mean_wait_s_ev": math.nan,
+                                 "mean_time_loss_s_nonev": 2.0 * seed,
+                                 "mean_time_loss_s_ev": math.nan,
                                  "mean_queue_veh": float(seed + i),
                                  "throughput_pcu_ln_h": 100.0 + (c == "vtl-ev") * 50,
                                  "controller": c, "seed": seed, "profile": "smoke",
@@ -113,7 +115,7 @@ def test_report_makes_its_figures_and_its_table_matches_the_results(
         mini: SweepResult, capsys: pytest.CaptureFixture[str]) -> None:
     out = mini.out_dir / "my-report"
     assert main(["report", str(mini.out_dir), "--out", str(out)]) == 0
-    assert "5 figures" in capsys.readouterr().out
+    assert f"{len(FIGURES) + 1} figures" in capsys.readouterr().out  # + queue over time
     for name in [f.file for f in FIGURES] + [QUEUE_FIGURE]:
         data = (out / name).read_bytes()
         assert data[:8] == PNG_MAGIC and len(data) > 5000, name

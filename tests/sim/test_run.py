@@ -16,8 +16,8 @@ pytestmark = pytest.mark.slow
 STEP_NS = 100_000_000  # the default 0.1 s step
 METRIC_KEYS = (
     "sim_time_s", "departed", "arrived", "mean_wait_s_ev", "mean_wait_s_nonev",
-    "mean_queue_veh", "throughput_pcu_ln_h", "collisions", "frames_sent",
-    "frames_delivered", "frames_dropped", "wall_s", "rtf",
+    "mean_time_loss_s_ev", "mean_time_loss_s_nonev", "mean_queue_veh", "throughput_pcu_ln_h",
+    "collisions", "frames_sent", "frames_delivered", "frames_dropped", "wall_s", "rtf",
 )
 SMOKE_VOLUMES = [400, 800, 1600, 800, 400]
 
@@ -60,6 +60,11 @@ def test_summary_values_are_sane(reference: CliRun) -> None:
     assert s["mean_wait_s_nonev"] is not None and s["mean_wait_s_nonev"] >= 0
     assert s["mean_queue_veh"] is not None and s["mean_queue_veh"] >= 0
     segs = s["segments"]
+    # SUMO's time loss counts a halted step almost in full (1 - 0.1 m/s / the limit):
+    # never much less than the waiting time, and more once anyone slowed down.
+    for part in (s, *segs):
+        assert part["mean_time_loss_s_nonev"] >= 0.99 * part["mean_wait_s_nonev"]
+    assert s["mean_time_loss_s_nonev"] > s["mean_wait_s_nonev"]
     assert sum(seg["departed"] for seg in segs) == s["departed"]
     assert sum(seg["frames_sent"] for seg in segs) <= s["frames_sent"]
     for seg in segs:

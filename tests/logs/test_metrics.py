@@ -1,0 +1,48 @@
+"""The metrics accumulator fed with hand-made records: time loss next to waiting time."""
+
+from __future__ import annotations
+
+import pytest
+
+from logs import records as rec
+from logs.metrics import Metrics
+from tests import factories
+
+STEP_NS = 100_000_000
+
+
+def _fed(losses: list[list[float]] | None) -> Metrics:
+    """Two vehicles (a car and an EV) for three steps; the car halts in the last two."""
+    m = Metrics()
+    m("/run/setup", rec.RunSetup(
+        run_name="t", controller="vtl-ev", seed=1, step_ns=STEP_NS, segments_s=(10.0,),
+        segments_pcu_per_lane_h=(400.0,), zone_radius_m=200.0, inbound_lanes=8,
+        pcu_by_type={"car": 1.0, "ev": 1.0}), 0)
+    m("/sim/departed", rec.Departed(vehicles=[factories.spawn("c1"),
+                                              factories.spawn("e1", station="ev")]), STEP_NS)
+    for k, speeds in enumerate(([5.0, 10.0], [0.0, 10.0], [0.0, 13.0]), start=1):
+        m("/sim/ground_truth", rec.GroundTruth(
+            k=k, ids=["c1", "e1"], x_m=[0.0, 3.0], y_m=[50.0, 90.0], speed_mps=speeds,
+            accel_mps2=[0.0, 0.0], heading_deg=[180.0, 180.0], lane_id=["N_in_0", "N_in_1"],
+            lane_pos_m=[150.0, 110.0], dist_to_stop_m=[40.0, 80.0],
+            time_loss_s=[] if losses is None else losses[k - 1]), k * STEP_NS)
+    return m
+
+
+def test_time_loss_is_each_vehicles_last_value_averaged_like_the_wait() -> None:
+    s = _fed([[0.05, 0.03], [0.15, 0.05], [0.25, 0.06]]).summary()
+    assert s["mean_time_loss_s_nonev"] == pytest.approx(0.25)  # the last value, not a sum
+    assert s["mean_time_loss_s_ev"] == pytest.approx(0.06)
+    assert s["mean_wait_s_nonev"] == pytest.approx(0.2)  # two halted steps
+    assert s["segments"][0]["mean_time_loss_s_nonev"] == pytest.approx(0.25)
+
+
+def test_a_log_without_time_loss_has_none_not_zero() -> None:
+    s = _fed(None).summary()
+    assert s["mean_time_loss_s_nonev"] is None and s["mean_time_loss_s_ev"] is None
+    assert s["mean_wait_s_nonev"] == pytest.approx(0.2)
+
+
+def test_a_time_loss_column_of_the_wrong_length_is_an_error() -> None:
+    with pytest.raises(ValueError, match="ground truth of step 1: 1 time losses for 2 vehicles"):
+        _fed([[0.1], [0.1], [0.1]])
