@@ -52,6 +52,8 @@ def test_vtl_ev_beats_fixed_with_the_same_seed(runs: dict, seed: int) -> None:
     assert vtl["collisions"] == 0
     assert vtl["max_platoon_size"] > 1  # platoons of more than one vehicle form
     assert vtl["mean_wait_s_nonev"] < fixed["mean_wait_s_nonev"]
+    # Not only by creeping where a red light stops them: less delay in full too.
+    assert vtl["mean_time_loss_s_nonev"] < fixed["mean_time_loss_s_nonev"]
     assert vtl["throughput_pcu_ln_h"] >= fixed["throughput_pcu_ln_h"]
     first = vtl["segments"][0]
     assert first["pcu_per_lane_h"] == 400.0
