@@ -136,7 +136,8 @@ class SumoDriver:
         results = libsumo.vehicle.getAllSubscriptionResults()
         ids = sorted(results)
         states = [self._state(vid, results[vid]) for vid in ids]
-        losses = [float(results[vid][libsumo.VAR_TIMELOSS]) for vid in ids]
+        # To the millisecond: finer says nothing, and each digit goes into every step's record.
+        losses = [round(float(results[vid][libsumo.VAR_TIMELOSS]), 3) for vid in ids]
         return StepTruth(self._k, t_ns, departed, arrived, states, self._new_collisions(),
                          losses)
 
