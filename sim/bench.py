@@ -45,8 +45,7 @@ def main() -> None:
                                 f"layout={json.dumps(args.layout)}", *args.sets])
     with tempfile.TemporaryDirectory() as tmp:
         files = prepare_scenario(cfg, Path(tmp) / "sumo-alone")
-        end_s = sum(s.duration_s for s in __import__("sim.profiles").profiles
-                    .get_profile(cfg.profile).segments)
+        end_s = cfg.volume_profile().duration_s
         alone = sumo_alone(files.net_file, files.routes_file, files.jmap, cfg.step_s,
                            cfg.seed, end_s)
         result = run(cfg, Path(tmp))

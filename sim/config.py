@@ -22,7 +22,7 @@ from itc.config import ItcConfig
 from itc.controller import controller_names
 from sim.actuated import ActuatedConfig
 from sim.demand import DemandConfig
-from sim.profiles import PROFILES
+from sim.profiles import PROFILES, VolumeProfile, get_profile, with_volumes
 from sim.scenario import IntersectionConfig
 
 
@@ -106,6 +106,10 @@ def _check_vtl_ev_fleet(cfg: RunConfig) -> None:
 class RunConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     controller: str = "fixed"
     profile: str = "short"
+    # The profile's ramp with other volumes (pcu/lane/h), one per segment, each segment as
+    # long as the profile's: another peak, say [400, 800, 1000, 800, 400]. Empty: the
+    # profile's own volumes.
+    volumes_pcu_per_lane_h: tuple[float, ...] = ()
     seed: int = 1
     fleet: Literal["cav", "human"] = "cav"  # the driver model; see FLEETS
     layout: Literal["inproc", "procs"] = "inproc"
@@ -132,6 +136,9 @@ class RunConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
             raise ValueError(
                 f"unknown profile {self.profile!r}; choose one of: {', '.join(sorted(PROFILES))}"
             )
+        for volume in self.volumes_pcu_per_lane_h:
+            if not volume >= 0:
+                raise ValueError(f"volumes_pcu_per_lane_h must hold values >= 0, got {volume}")
         if not 0.001 <= self.step_s <= 1.0:
             raise ValueError(f"step_s must be within [0.001, 1], got {self.step_s}")
         if self.drain_s < 0:
@@ -150,6 +157,10 @@ class RunConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
         if self.controller == "vtl-ev":
             _check_vtl_ev_fleet(self)
 
+    def volume_profile(self) -> VolumeProfile:
+        """The profile the run plays: the named one, with `volumes_pcu_per_lane_h` if set."""
+        return with_volumes(get_profile(self.profile), self.volumes_pcu_per_lane_h)
+
     @property
     def step_ns(self) -> int:
         return round(self.step_s * 1e9)
@@ -163,11 +174,14 @@ class RunConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
         data.pop("layout")
         data.pop("vehicle_hosts")
         data.pop("host_timeout_s")
+        if not data["volumes_pcu_per_lane_h"]:
+            data.pop("volumes_pcu_per_lane_h")  # runs named before it was added keep their names
         canonical = json.dumps(data, sort_keys=True).encode()
         return hashlib.blake2b(canonical, digest_size=4).hexdigest()
 
     def run_name(self) -> str:
-        return f"{self.controller}-{self.profile}-s{self.seed}-{self.layout}-{self.digest()}"
+        return (f"{self.controller}-{self.volume_profile().name}-s{self.seed}-{self.layout}-"
+                f"{self.digest()}")
 
 
 _UNKNOWN = re.compile(r"^Object contains unknown field `(?P<field>[^`]*)`$")

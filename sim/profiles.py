@@ -75,6 +75,21 @@ PROFILES: dict[str, VolumeProfile] = {
 }
 
 
+def with_volumes(profile: VolumeProfile, volumes: tuple[float, ...]) -> VolumeProfile:
+    """`profile` with these volumes, one segment each, as long as its segments (which must
+    all be as long); named after both, e.g. short-v400-800-1000-800-400. No volumes: as is."""
+    if not volumes:
+        return profile
+    durations = {s.duration_s for s in profile.segments}
+    if len(durations) != 1:
+        raise ValueError(f"profile {profile.name!r} has segments of unequal length; "
+                         "volumes_pcu_per_lane_h needs one of equal segments")
+    (duration_s,) = durations
+    name = profile.name + "-v" + "-".join(f"{v:g}" for v in volumes)
+    return VolumeProfile(name=name, segments=tuple(
+        Segment(duration_s=duration_s, pcu_per_lane_h=v) for v in volumes))
+
+
 def get_profile(name: str) -> VolumeProfile:
     """The built-in profile called `name`."""
     try:

@@ -43,7 +43,6 @@ from sim.hosts import (
     vehicle_host_names,
     vehicle_host_of,
 )
-from sim.profiles import get_profile
 from sim.scenario_files import ScenarioFiles, prepare_scenario
 from sim.sumo_driver import StepTruth, SumoDriver
 
@@ -118,7 +117,7 @@ class Run:
         self.run_id = f"{cfg.digest()}-{os.getpid()}-{time.time_ns() % 10**9}"
         self.keys = RunKeys(self.run_id)
         self.progress = progress
-        self.profile = get_profile(cfg.profile)
+        self.profile = cfg.volume_profile()
         self.metrics = Metrics()
         self.rejected_recorded: Counter[str] = Counter()
         self.hosts: ThreadHosts | ProcessHosts | None = None  # set once the hosts are started

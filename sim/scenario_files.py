@@ -10,7 +10,6 @@ from comms.junction_map import JunctionMap
 from sim.actuated import ACTUATED_FILE_NAME, PROGRAM_ID, write_actuated_program
 from sim.config import ConfigError, RunConfig
 from sim.demand import generate_demand
-from sim.profiles import get_profile
 from sim.scenario import build_intersection, read_junction_map
 
 ROUTES_FILE_NAME = "demand.rou.xml"
@@ -54,7 +53,7 @@ def prepare_scenario(cfg: RunConfig, out_dir: Path) -> ScenarioFiles:
             shutil.copyfile(source, routes_file)
     else:
         routes_file = out_dir / ROUTES_FILE_NAME
-        generate_demand(cfg.demand, get_profile(cfg.profile), jmap, cfg.seed, cfg.step_s,
+        generate_demand(cfg.demand, cfg.volume_profile(), jmap, cfg.seed, cfg.step_s,
                         routes_file)
     if cfg.controller == "actuated":  # SUMO's own actuated light, beside the unchanged network
         add = write_actuated_program(net_file, jmap.tls_id, cfg.sumo.actuated,

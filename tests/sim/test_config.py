@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import hashlib
+import json
+
 import pytest
 
 from sim.config import ConfigError, resolve_config
@@ -60,3 +63,23 @@ def test_vtl_ev_takes_a_faster_limit_with_the_caps_raised_too() -> None:
     cfg = resolve_config(sets=['controller="vtl-ev"', "scenario.speed_limit_mps=16.67",
                                "agents.speed_cap_mps=16.67", "itc.plan_max_speed_mps=16.67"])
     assert cfg.agents.speed_cap_mps == cfg.scenario.speed_limit_mps
+
+
+def test_other_volumes_name_the_run_and_leave_the_default_name_alone() -> None:
+    default = resolve_config()
+    custom = resolve_config(sets=["volumes_pcu_per_lane_h=[400, 800, 1000, 800, 400]"])
+    assert custom.run_name().startswith("fixed-short-v400-800-1000-800-400-s1-")
+    assert custom.digest() != default.digest()
+    # Unset, it is left out of the digest: a run named before it existed keeps its name
+    # (and a sweep run again skips it).
+    data = default.to_dict()
+    for key in ("layout", "vehicle_hosts", "host_timeout_s", "volumes_pcu_per_lane_h"):
+        data.pop(key)
+    canonical = json.dumps(data, sort_keys=True).encode()
+    assert default.digest() == hashlib.blake2b(canonical, digest_size=4).hexdigest()
+    assert [s.pcu_per_lane_h for s in custom.volume_profile().segments][2] == 1000.0
+
+
+def test_a_negative_volume_is_a_one_line_error() -> None:
+    with pytest.raises(ConfigError, match="volumes_pcu_per_lane_h must hold values >= 0"):
+        resolve_config(sets=["volumes_pcu_per_lane_h=[400, -1]"])

@@ -5,7 +5,7 @@ from __future__ import annotations
 import msgspec
 import pytest
 
-from sim.profiles import PROFILES, Segment, VolumeProfile, get_profile
+from sim.profiles import PROFILES, Segment, VolumeProfile, get_profile, with_volumes
 
 
 def test_paper_and_short_follow_the_ramp() -> None:
@@ -55,3 +55,19 @@ def test_profile_validation_and_decoding() -> None:
     assert flat.segment_ends_s == (30.0,)
     with pytest.raises(msgspec.ValidationError):
         msgspec.convert({**raw, "colour": "red"}, VolumeProfile)
+
+
+def test_with_volumes_keeps_the_segment_length_and_names_the_volumes() -> None:
+    custom = with_volumes(PROFILES["short"], (400.0, 1000.0, 400.0))
+    assert custom.name == "short-v400-1000-400"
+    assert [(s.duration_s, s.pcu_per_lane_h) for s in custom.segments] == [
+        (60.0, 400.0), (60.0, 1000.0), (60.0, 400.0)]
+    assert with_volumes(PROFILES["paper"], ()) is PROFILES["paper"]
+
+
+def test_with_volumes_needs_segments_of_one_length() -> None:
+    uneven = VolumeProfile(name="uneven", segments=(
+        Segment(duration_s=10.0, pcu_per_lane_h=400.0),
+        Segment(duration_s=20.0, pcu_per_lane_h=800.0)))
+    with pytest.raises(ValueError, match="segments of unequal length"):
+        with_volumes(uneven, (400.0,))

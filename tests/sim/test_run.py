@@ -74,6 +74,16 @@ def test_summary_values_are_sane(reference: CliRun) -> None:
     assert segs[2]["departed"] > segs[0]["departed"]
 
 
+def test_other_volumes_drive_the_demand_and_the_segments(
+        smoke_run: Callable[..., CliRun]) -> None:
+    other = smoke_run("--seed", "1", "--set", "volumes_pcu_per_lane_h=[400, 1600, 400]")
+    segs = other.summary["segments"]
+    assert [seg["pcu_per_lane_h"] for seg in segs] == [400, 1600, 400]
+    assert [seg["sim_time_s"] for seg in segs] == [10.0, 10.0, 10.0]  # smoke's segments
+    assert segs[1]["departed"] > segs[0]["departed"]
+    assert "-smoke-v400-1600-400-s1-" in other.run_dir.name
+
+
 # -- determinism ------------------------------------------------------------------------
 
 def test_same_seed_gives_the_same_summary(reference: CliRun,
