@@ -10,10 +10,12 @@ each seed counts once per volume; the interval is Student's t over the seeds.
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import msgspec
 import numpy as np
@@ -68,6 +70,7 @@ FIGURES = (
 # times do not count (docs/metrics.md).
 ENTERED = MetricFigure("departed", "", "Vehicles entered", "per segment")
 COLUMNS = (*FIGURES, ENTERED)
+_LEGEND_INSIDE_CHARS = 30  # longer series labels go below the axes
 
 
 def t95(n: int) -> float:
@@ -114,8 +117,33 @@ def series_columns(table: pd.DataFrame) -> list[str]:
 def series_label(key: tuple, columns: Sequence[str]) -> str:
     if len(columns) == 1:
         return str(key[0])
-    return ", ".join([str(key[0]), *(f"{c}={v}" for c, v in zip(columns[1:], key[1:],
-                                                                 strict=True))])
+    return ", ".join([str(key[0]), *(f"{c}={_value_label(v)}" for c, v in zip(
+        columns[1:], key[1:], strict=True))])
+
+
+def _value_label(value: object) -> str:
+    """A config value as a legend shows it: 1000 for 1000.0, a list as 400/800/400."""
+    if isinstance(value, str) and value.startswith("["):
+        text = value
+        try:
+            value = json.loads(text)
+        except ValueError:
+            return text
+    if isinstance(value, list | tuple):
+        return "/".join(_value_label(v) for v in value)
+    if isinstance(value, float):
+        return f"{value:g}"
+    return str(value)
+
+
+def _legend(ax: Any) -> None:
+    """Inside the axes; below them when the labels are long (they would hide the lines)."""
+    labels = ax.get_legend_handles_labels()[1]
+    if max((len(label) for label in labels), default=0) > _LEGEND_INSIDE_CHARS:
+        ax.legend(fontsize="small", loc="upper center", bbox_to_anchor=(0.5, -0.16),
+                  frameon=False)
+    else:
+        ax.legend()
 
 
 def aggregate(table: pd.DataFrame) -> pd.DataFrame:
@@ -171,13 +199,13 @@ def plot_metric(agg: pd.DataFrame, series: list[str], fig: MetricFigure, path: P
         ax.text(0.5, 0.5, "no values (e.g. no EV in these runs)", ha="center",
                 va="center", transform=ax.transAxes)
     else:
-        ax.legend()
+        _legend(ax)
     ax.set_xlabel("traffic volume (pcu/lane/h)")
     ax.set_ylabel(f"{fig.title[:1].lower()}{fig.title[1:]} ({fig.unit})")  # keeps "EV"
     ax.set_title(f"{fig.title} (mean, 95 % CI over seeds)")
     ax.grid(True, alpha=0.3)
     figure.tight_layout()
-    figure.savefig(path, dpi=120)
+    figure.savefig(path, dpi=120, bbox_inches="tight")
     plt.close(figure)
 
 
@@ -270,13 +298,13 @@ def plot_queue_over_time(sweep_dir: Path, table: pd.DataFrame, path: Path) -> in
                     ha="center", va="bottom", fontsize=8, color="grey")
             start += duration
         ax.axvline(start, color="grey", linestyle=":", linewidth=0.8)
-        ax.legend()
+        _legend(ax)
     ax.set_xlabel("simulated time (s); volume of each segment (pcu/lane/h) on top")
     ax.set_ylabel("queue (vehicles)")
     ax.set_title("Queue length over the run (mean over seeds, 95 % band)", pad=14)
     ax.grid(True, alpha=0.3)
     figure.tight_layout()
-    figure.savefig(path, dpi=120)
+    figure.savefig(path, dpi=120, bbox_inches="tight")
     plt.close(figure)
     return drawn
 

@@ -19,6 +19,7 @@ from sim.report import (
     make_report,
     queue_series,
     series_columns,
+    series_label,
     t95,
 )
 from sim.sweep import SweepResult, write_results
@@ -147,3 +148,12 @@ def test_queue_over_time_is_the_summarys_queue(mini: SweepResult) -> None:
     assert series.t_s[0] == pytest.approx(1.0) and series.t_s[-1] == pytest.approx(50.0)
     assert series.queue_veh.mean() == pytest.approx(summary["mean_queue_veh"])
     assert list(series.segments_pcu_per_lane_h) == VOLUMES
+
+
+def test_series_labels_say_config_values_briefly() -> None:
+    columns = ["controller", "volumes_pcu_per_lane_h", "channel.loss"]
+    assert series_label(("vtl-ev", "[400.0, 1000.0, 400.0]", 0.1), columns) == (
+        "vtl-ev, volumes_pcu_per_lane_h=400/1000/400, channel.loss=0.1")
+    assert series_label(("fixed", (400.0, 800.0), 0.0), columns) == (
+        "fixed, volumes_pcu_per_lane_h=400/800, channel.loss=0")
+    assert series_label(("etlsa",), ["controller"]) == "etlsa"
