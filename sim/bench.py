@@ -50,7 +50,7 @@ def main() -> None:
                            cfg.seed, end_s)
         result = run(cfg, Path(tmp))
     full = result.summary["rtf"]
-    print(f"profile {cfg.profile}, {end_s:.0f} s simulated, layout {cfg.layout}, "
+    print(f"profile {cfg.volume_profile().name}, {end_s:.0f} s simulated, layout {cfg.layout}, "
           f"SUMO {libsumo.getVersion()[1]}")
     print(f"  SUMO alone (driver stepping, subscriptions): rtf {alone:8.1f}")
     print(f"  vtl run (agents, radio, recording):          rtf {full:8.1f}")

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import re
 import tomllib
 from pathlib import Path
@@ -87,8 +88,8 @@ def _check_vtl_ev_fleet(cfg: RunConfig) -> None:
             f"scenario.speed_limit_mps ({limit}) is above agents.speed_cap_mps "
             f"({agents.speed_cap_mps}): vtl-ev's vehicles would be held below the limit; set "
             f"agents.speed_cap_mps and itc.plan_max_speed_mps to {limit} as well")
-    for name in ("car", "ev"):
-        vtype = getattr(cfg.demand, name)
+    types = [(name, getattr(cfg.demand, name)) for name in ("car", "ev")]
+    for name, vtype in types:
         if vtype.accel_mps2 < itc.plan_accel_mps2:
             raise ValueError(
                 f"demand.{name}.accel_mps2 ({vtype.accel_mps2}) is below "
@@ -101,6 +102,20 @@ def _check_vtl_ev_fleet(cfg: RunConfig) -> None:
                 f"itc.plan_vehicle_decel_mps2 ({itc.plan_vehicle_decel_mps2}): the ITC's "
                 f"lowest speeds at the line assume no vehicle brakes harder; set "
                 f"itc.plan_vehicle_decel_mps2 and agents.turn_decel_mps2 to {vtype.decel_mps2}")
+    # The vehicles time their arrivals with these, one value for every type: late when they
+    # accelerate less (seen: 49.5 pcu/lane/h with 1.8 m/s^2 under 2.6), early when more.
+    for name, vtype in types:
+        if vtype.accel_mps2 != agents.go_accel_mps2:
+            raise ValueError(
+                f"agents.go_accel_mps2 ({agents.go_accel_mps2}) is not "
+                f"demand.{name}.accel_mps2 ({vtype.accel_mps2}): vtl-ev's vehicles time their "
+                f"arrivals with it; set it to {vtype.accel_mps2} (car and EV accel must match)")
+        if vtype.decel_mps2 != agents.turn_decel_mps2:
+            raise ValueError(
+                f"agents.turn_decel_mps2 ({agents.turn_decel_mps2}) is not "
+                f"demand.{name}.decel_mps2 ({vtype.decel_mps2}): vtl-ev's vehicles time their "
+                f"braking for a turn with it; set it to {vtype.decel_mps2} (car and EV decel "
+                "must match)")
 
 
 class RunConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -137,10 +152,21 @@ class RunConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
                 f"unknown profile {self.profile!r}; choose one of: {', '.join(sorted(PROFILES))}"
             )
         for volume in self.volumes_pcu_per_lane_h:
-            if not volume >= 0:
+            if not 0 <= volume < math.inf:
                 raise ValueError(f"volumes_pcu_per_lane_h must hold values >= 0, got {volume}")
+        if self.volumes_pcu_per_lane_h and self.network.routes_file:
+            raise ValueError("volumes_pcu_per_lane_h makes the demand: it cannot go with "
+                             "network.routes_file (--routes); give one of them")
         if not 0.001 <= self.step_s <= 1.0:
             raise ValueError(f"step_s must be within [0.001, 1], got {self.step_s}")
+        profile = self.volume_profile()  # the ramp must take the volumes
+        most_pcu_h = 3600.0 / self.step_s * self.demand.mean_pcu  # one vehicle per lane-step
+        for segment in profile.segments:
+            if segment.pcu_per_lane_h > most_pcu_h:
+                raise ValueError(
+                    f"{segment.pcu_per_lane_h:g} pcu/lane/h is more than a lane can release "
+                    f"at one vehicle per step of {self.step_s} s ({most_pcu_h:g}); lower "
+                    "volumes_pcu_per_lane_h (or step_s)")
         if self.drain_s < 0:
             raise ValueError(f"drain_s must be >= 0, got {self.drain_s}")
         if not 1 <= self.vehicle_hosts <= 64:
@@ -174,7 +200,7 @@ class RunConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
         data.pop("layout")
         data.pop("vehicle_hosts")
         data.pop("host_timeout_s")
-        if not data["volumes_pcu_per_lane_h"]:
+        if self.volume_profile() is get_profile(self.profile):  # unset, or the profile's own
             data.pop("volumes_pcu_per_lane_h")  # runs named before it was added keep their names
         canonical = json.dumps(data, sort_keys=True).encode()
         return hashlib.blake2b(canonical, digest_size=4).hexdigest()

@@ -77,9 +77,10 @@ PROFILES: dict[str, VolumeProfile] = {
 
 def with_volumes(profile: VolumeProfile, volumes: tuple[float, ...]) -> VolumeProfile:
     """`profile` with these volumes, one segment each, as long as its segments (which must
-    all be as long); named after both, e.g. short-v400-800-1000-800-400. No volumes: as is."""
-    if not volumes:
-        return profile
+    all be as long); named after both, e.g. short-v400-800-1000-800-400. No volumes, or
+    its own: the profile itself."""
+    if not volumes or tuple(volumes) == tuple(s.pcu_per_lane_h for s in profile.segments):
+        return profile  # nothing to change: the same run, under the same name
     durations = {s.duration_s for s in profile.segments}
     if len(durations) != 1:
         raise ValueError(f"profile {profile.name!r} has segments of unequal length; "

@@ -50,7 +50,11 @@ def test_bad_fleet_values_are_one_line_errors(sets: list[str], message: str) -> 
     (["agents.speed_cap_mps=16"], "agents.speed_cap_mps .* must not exceed itc.plan_max_speed"),
     (["scenario.speed_limit_mps=16.67"], "set agents.speed_cap_mps and itc.plan_max_speed_mps"),
     (["demand.car.accel_mps2=1.8"], "demand.car.accel_mps2 .* is below itc.plan_accel_mps2"),
-    (["demand.ev.decel_mps2=6"], "demand.ev.decel_mps2 .* is above itc.plan_vehicle_decel"),
+    (["demand.ev.decel_mps2=6", "agents.turn_decel_mps2=6"],
+     "demand.ev.decel_mps2 .* is above itc.plan_vehicle_decel"),
+    (["demand.car.accel_mps2=1.8", "demand.ev.accel_mps2=1.8", "itc.plan_accel_mps2=1.8"],
+     "agents.go_accel_mps2 .* is not demand.car.accel_mps2 .*; set it to 1.8"),
+    (["demand.ev.decel_mps2=3"], "agents.turn_decel_mps2 .* is not demand.ev.decel_mps2"),
 ])
 def test_vtl_ev_refuses_a_fleet_its_plan_does_not_assume(sets: list[str], message: str) -> None:
     with pytest.raises(ConfigError, match=message) as info:
@@ -59,10 +63,14 @@ def test_vtl_ev_refuses_a_fleet_its_plan_does_not_assume(sets: list[str], messag
     resolve_config(sets=sets)  # the other controllers plan nothing on them
 
 
-def test_vtl_ev_takes_a_faster_limit_with_the_caps_raised_too() -> None:
-    cfg = resolve_config(sets=['controller="vtl-ev"', "scenario.speed_limit_mps=16.67",
-                               "agents.speed_cap_mps=16.67", "itc.plan_max_speed_mps=16.67"])
-    assert cfg.agents.speed_cap_mps == cfg.scenario.speed_limit_mps
+@pytest.mark.parametrize("sets", [
+    ["scenario.speed_limit_mps=16.67", "agents.speed_cap_mps=16.67",
+     "itc.plan_max_speed_mps=16.67"],
+    ["demand.car.accel_mps2=1.8", "demand.ev.accel_mps2=1.8", "itc.plan_accel_mps2=1.8",
+     "agents.go_accel_mps2=1.8"],
+])
+def test_vtl_ev_takes_a_fleet_once_the_plan_and_the_vehicles_fit_it(sets: list[str]) -> None:
+    resolve_config(sets=['controller="vtl-ev"', *sets])  # what the errors say to set passes
 
 
 def test_other_volumes_name_the_run_and_leave_the_default_name_alone() -> None:
@@ -80,6 +88,20 @@ def test_other_volumes_name_the_run_and_leave_the_default_name_alone() -> None:
     assert [s.pcu_per_lane_h for s in custom.volume_profile().segments][2] == 1000.0
 
 
-def test_a_negative_volume_is_a_one_line_error() -> None:
-    with pytest.raises(ConfigError, match="volumes_pcu_per_lane_h must hold values >= 0"):
-        resolve_config(sets=["volumes_pcu_per_lane_h=[400, -1]"])
+@pytest.mark.parametrize(("sets", "message"), [
+    (["volumes_pcu_per_lane_h=[400, -1]"], "volumes_pcu_per_lane_h must hold values >= 0"),
+    (["volumes_pcu_per_lane_h=[400, inf]"], "volumes_pcu_per_lane_h must hold values >= 0"),
+    (["volumes_pcu_per_lane_h=[40000]"], "more than a lane can release .* lower volumes"),
+    (['network.net_file="my.net.xml"', 'network.routes_file="my.rou.xml"',
+      'network.junction_id="J"', "volumes_pcu_per_lane_h=[400]"],
+     "cannot go with network.routes_file"),
+])
+def test_bad_volumes_are_one_line_errors(sets: list[str], message: str) -> None:
+    with pytest.raises(ConfigError, match=message) as info:
+        resolve_config(sets=sets)
+    assert "\n" not in str(info.value)
+
+
+def test_the_profiles_own_volumes_are_the_profile_itself() -> None:
+    own = resolve_config(sets=["volumes_pcu_per_lane_h=[400, 800, 1600, 800, 400]"])
+    assert own.run_name() == resolve_config().run_name()  # a sweep sees one run, not two
