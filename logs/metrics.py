@@ -8,10 +8,11 @@ recomputed from its log are the same by construction. Definitions:
   arrival (or to the end of the run); mean over the vehicles that departed in
   a segment, EVs and non-EVs apart (null when there are none).
 - time loss: SUMO's timeLoss of a vehicle when last seen (time lost against driving
-  at the highest speed its lanes allow it; waiting included, so never less than the
-  waiting time); mean over the same vehicles as the waiting time. A vehicle that slows
-  down for its slot instead of stopping loses time without waiting: the two together
-  say how much of a delay is spent at a standstill (null in logs made before it).
+  at the highest speed its lanes allow it; a halted step counts almost in full, so it
+  is hardly ever below the waiting time); mean over the same vehicles as the waiting
+  time. A vehicle that slows down for its slot instead of stopping loses time without
+  waiting: the two together say how much of a delay is spent at a standstill (null in
+  logs made before it).
 - queue: vehicles on the approaches within the control zone that have not
   crossed the stop line, sampled each simulated second; `mean_halting_veh`
   counts those of them at speed < 0.1 m/s.

@@ -130,7 +130,7 @@ def _value_label(value: object) -> str:
         except ValueError:
             return text
     if isinstance(value, list | tuple):
-        return "/".join(_value_label(v) for v in value)
+        return "/".join(_value_label(v) for v in value) if value else "[]"
     if isinstance(value, float):
         return f"{value:g}"
     return str(value)
@@ -267,6 +267,7 @@ def plot_queue_over_time(sweep_dir: Path, table: pd.DataFrame, path: Path) -> in
     runs = table.drop_duplicates("run_name")
     figure, ax = plt.subplots(figsize=(8.0, 4.0))
     drawn = 0
+    ramps: set[tuple[tuple[float, ...], tuple[float, ...]]] = set()  # the runs' segments
     boundaries: QueueSeries | None = None
     for key, group in runs.groupby(series, dropna=False, sort=True):
         key = key if isinstance(key, tuple) else (key,)
@@ -276,6 +277,7 @@ def plot_queue_over_time(sweep_dir: Path, table: pd.DataFrame, path: Path) -> in
             if mcap.is_file():
                 qs = queue_series(mcap)
                 boundaries = boundaries or qs
+                ramps.add((qs.segments_s, qs.segments_pcu_per_lane_h))
                 frames.append(pd.Series(qs.queue_veh, index=qs.t_s, name=name))
         if not frames:
             continue
@@ -289,17 +291,26 @@ def plot_queue_over_time(sweep_dir: Path, table: pd.DataFrame, path: Path) -> in
                         mean + np.nan_to_num(half),  # a queue is never negative
                         color=line.get_color(), alpha=0.2, linewidth=0)
         drawn += len(frames)
+    # Runs of other volumes (a sweep over them): their segments, but no one volume each.
+    one_volume = len({volumes for _, volumes in ramps}) <= 1
+    if len({durations for durations, _ in ramps}) > 1:
+        boundaries = None
+    if boundaries is not None and one_volume:
+        ax.set_xlabel("simulated time (s); volume of each segment (pcu/lane/h) on top")
+    else:
+        ax.set_xlabel("simulated time (s); the runs' segment volumes differ (see the legend)")
+    if drawn:
+        _legend(ax)
     if boundaries is not None:
         start = 0.0
         for duration, volume in zip(boundaries.segments_s, boundaries.segments_pcu_per_lane_h,
                                     strict=True):
             ax.axvline(start, color="grey", linestyle=":", linewidth=0.8)
-            ax.text(start + duration / 2, 1.0, f"{volume:g}", transform=ax.get_xaxis_transform(),
-                    ha="center", va="bottom", fontsize=8, color="grey")
+            if one_volume:
+                ax.text(start + duration / 2, 1.0, f"{volume:g}", ha="center", va="bottom",
+                        transform=ax.get_xaxis_transform(), fontsize=8, color="grey")
             start += duration
         ax.axvline(start, color="grey", linestyle=":", linewidth=0.8)
-        _legend(ax)
-    ax.set_xlabel("simulated time (s); volume of each segment (pcu/lane/h) on top")
     ax.set_ylabel("queue (vehicles)")
     ax.set_title("Queue length over the run (mean over seeds, 95 % band)", pad=14)
     ax.grid(True, alpha=0.3)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import msgspec
 import pytest
 
 from logs import records as rec
@@ -35,6 +36,13 @@ def test_time_loss_is_each_vehicles_last_value_averaged_like_the_wait() -> None:
     assert s["mean_time_loss_s_ev"] == pytest.approx(0.06)
     assert s["mean_wait_s_nonev"] == pytest.approx(0.2)  # two halted steps
     assert s["segments"][0]["mean_time_loss_s_nonev"] == pytest.approx(0.25)
+
+
+def test_a_ground_truth_recorded_before_time_loss_decodes_without_it() -> None:
+    old = (b'{"k": 1, "ids": ["v1"], "x_m": [0.0], "y_m": [1.0], "speed_mps": [2.0], '
+           b'"accel_mps2": [0.0], "heading_deg": [180.0], "lane_id": ["N_in_0"], '
+           b'"lane_pos_m": [5.0], "dist_to_stop_m": [90.0]}')
+    assert msgspec.json.decode(old, type=rec.GroundTruth).time_loss_s == []
 
 
 def test_a_log_without_time_loss_has_none_not_zero() -> None:

@@ -157,3 +157,5 @@ def test_series_labels_say_config_values_briefly() -> None:
     assert series_label(("fixed", (400.0, 800.0), 0.0), columns) == (
         "fixed, volumes_pcu_per_lane_h=400/800, channel.loss=0")
     assert series_label(("etlsa",), ["controller"]) == "etlsa"
+    assert series_label(("fixed", "[]", 0.0), columns) == (
+        "fixed, volumes_pcu_per_lane_h=[], channel.loss=0")
