@@ -1,9 +1,10 @@
-"""Recompute a run's metrics from its MCAP file alone."""
+"""Recompute a run's metrics, and its EVs' trips, from its MCAP file alone."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
+from logs.ev_trips import EvTrip, EvTrips
 from logs.metrics import Metrics
 from logs.reader import LogError, RunLog, iter_records
 
@@ -17,3 +18,14 @@ def metrics_from_log(path: Path) -> tuple[dict, RunLog]:
     if metrics.setup is None:
         raise LogError(f"{path} holds no /run/setup record: not a vtl run log")
     return metrics.summary(), log
+
+
+def ev_trips_from_log(path: Path) -> tuple[list[EvTrip], RunLog]:
+    """Each EV's trip (logs.ev_trips), from the log's records."""
+    log = RunLog(path)
+    trips = EvTrips()
+    for topic, record, t_ns in iter_records(path, log):
+        trips(topic, record, t_ns)
+    if trips.zone_radius_m is None:
+        raise LogError(f"{path} holds no /run/setup record: not a vtl run log")
+    return trips.trips(), log

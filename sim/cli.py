@@ -10,6 +10,7 @@ from pathlib import Path
 
 from comms.clock import HostFailure
 from itc.controller import controller_names
+from logs.ev_trips import PLACES, EvTrip
 from logs.reader import LogError
 from sim.config import ConfigError, resolve_config
 from sim.profiles import PROFILES
@@ -144,6 +145,14 @@ def _add_replay_parser(sub: argparse._SubParsersAction) -> None:
                                     "print it; it equals the run's summary.json.")
     m.add_argument("file", type=Path, metavar="FILE.mcap")
     m.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    e = rsub.add_parser("evs", help="each EV's trip: halts, waits, where it lost time",
+                        description="For each EV of the run, from the MCAP log alone: when it "
+                                    "came, its approach lane, when it crossed the stop line, "
+                                    "its halts and wait, and its time loss split by where it "
+                                    "was lost (beyond the control zone, in it, in the "
+                                    "junction, elsewhere).")
+    e.add_argument("file", type=Path, metavar="FILE.mcap")
+    e.add_argument("--json", action="store_true", help="print JSON instead of a table")
 
 
 def _add_config_parser(sub: argparse._SubParsersAction) -> None:
@@ -275,14 +284,38 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
-    from logs.replay import metrics_from_log
+    from logs.ev_trips import trip_dict
+    from logs.replay import ev_trips_from_log, metrics_from_log
 
-    summary, log = metrics_from_log(args.file)
+    if args.replay_command == "evs":
+        trips, log = ev_trips_from_log(args.file)
+        text = (json.dumps([trip_dict(t) for t in trips], indent=2) if args.json
+                else ev_table(trips))
+    else:
+        summary, log = metrics_from_log(args.file)
+        text = json.dumps(summary, indent=2) if args.json else summary_table(summary)
     if log.truncated:
-        print(f"warning: {args.file} is cut off (its writer died); metrics cover what is there",
-              file=sys.stderr)
-    print(json.dumps(summary, indent=2) if args.json else summary_table(summary))
+        print(f"warning: {args.file} is cut off (its writer died); the figures cover what is "
+              "there", file=sys.stderr)
+    print(text)
     return 0
+
+
+def ev_table(trips: list[EvTrip]) -> str:
+    """The EVs' trips as a table (logs.ev_trips)."""
+    if not trips:
+        return "no EV in this run"
+    head = ["EV", "departed s", "lane", "crossed s", "halts", "wait s", "time loss s",
+            *(f"{p.replace('_', ' ')} s" for p in PLACES)]
+    rows = [head]
+    for t in trips:
+        split = t.loss_by_place_s if t.time_loss_s is not None else {}
+        rows.append([t.vehicle_id, f"{t.departed_s:.1f}", t.lane_id or "-",
+                     _fmt(t.crossed_s), str(t.halts), _fmt(t.wait_s), _fmt(t.time_loss_s),
+                     *(_fmt(split.get(p)) for p in PLACES)])
+    widths = [max(len(row[i]) for row in rows) for i in range(len(head))]
+    return "\n".join("  ".join(c.rjust(w) for c, w in zip(row, widths, strict=True))
+                     for row in rows)
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
