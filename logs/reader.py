@@ -7,6 +7,7 @@ cut-off last chunk) still yields every complete record before the cut.
 from __future__ import annotations
 
 import json
+import struct
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -15,6 +16,7 @@ import msgspec
 from mcap.exceptions import McapError
 from mcap.records import Channel, Message, Metadata
 from mcap.stream_reader import StreamReader
+from mcap.writer import MCAP0_MAGIC
 
 from logs.records import TOPICS
 
@@ -64,10 +66,19 @@ def _records(reader: StreamReader, path: Path, log: RunLog,
                     log.summary = json.loads(record.data)
                 elif topic in decoders:
                     yield topic, decoders[topic].decode(record.data), record.log_time
-    except (McapError, EOFError, ValueError) as exc:
-        if "magic" in str(exc).lower() and not topics:
+    except (McapError, EOFError, ValueError, struct.error) as exc:
+        # struct.error: fewer bytes left than a header needs (the file is cut off in it).
+        if not topics and ("magic" in str(exc).lower() or not _mcap_start(path)):
             raise LogError(f"{path} is not an MCAP file") from None
         log.truncated = True
+
+
+def _mcap_start(path: Path) -> bool:
+    """The file begins as an MCAP file does, as far as it goes (empty: a writer killed
+    before its first byte)."""
+    with path.open("rb") as stream:
+        head = stream.read(len(MCAP0_MAGIC))
+    return MCAP0_MAGIC.startswith(head)
 
 
 def read_log(path: Path) -> tuple[RunLog, list[tuple[str, msgspec.Struct, int]]]:

@@ -133,7 +133,8 @@ def test_a_file_cut_just_after_its_header_is_truncated_not_an_error(finished_mca
 
 # -- not a run log ------------------------------------------------------------------------
 
-@pytest.mark.parametrize("content", [b"this is not an MCAP file\n" * 10, b"\x89PNG\r\n\x1a\n"])
+@pytest.mark.parametrize("content", [b"this is not an MCAP file\n" * 10, b"\x89PNG\r\n\x1a\n",
+                                     b"junk\n"])  # shorter than a header: was a traceback
 def test_a_file_that_is_not_mcap_is_a_log_error(tmp_path: Path, content: bytes) -> None:
     path = tmp_path / "not.mcap"
     path.write_bytes(content)
@@ -152,6 +153,13 @@ def test_an_empty_file_is_no_records_and_not_complete(tmp_path: Path) -> None:
         return
     assert records == []
     assert log.truncated
+
+
+def test_a_file_cut_inside_its_magic_is_truncated_not_an_error(tmp_path: Path) -> None:
+    path = tmp_path / "cut.mcap"
+    path.write_bytes(b"\x89MCA")  # the first bytes of MCAP's magic
+    log = RunLog(path)
+    assert list(iter_records(path, log)) == [] and log.truncated
 
 
 def test_a_missing_file_is_a_log_error(tmp_path: Path) -> None:
