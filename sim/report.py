@@ -322,10 +322,13 @@ def plot_queue_over_time(sweep_dir: Path, table: pd.DataFrame, path: Path) -> in
 
 # -- the markdown report -----------------------------------------------------------
 
-def fmt_cell(mean: float, ci: float) -> str:
+def fmt_cell(mean: float, ci: float, n: int | None = None) -> str:
+    """mean ± CI half-width; with n, over that many seeds (fewer than the row's: a metric
+    some runs lack, e.g. EV waits in runs without EVs, or time loss in older runs)."""
     if math.isnan(mean):
         return "-"
-    return f"{mean:.2f}" if math.isnan(ci) else f"{mean:.2f} ± {ci:.2f}"
+    cell = f"{mean:.2f}" if math.isnan(ci) else f"{mean:.2f} ± {ci:.2f}"
+    return cell if n is None else f"{cell} (n={n})"
 
 
 def markdown_table(agg: pd.DataFrame, series: list[str]) -> str:
@@ -334,8 +337,11 @@ def markdown_table(agg: pd.DataFrame, series: list[str]) -> str:
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for _, row in agg.iterrows():
         seeds = max(int(row[f"{f.column}_n"]) for f in metrics)
+        counts = [int(row[f"{f.column}_n"]) for f in metrics]
         cells = [*(str(row[c]) for c in series), f"{row[VOLUME]:g}", str(seeds),
-                 *(fmt_cell(row[f"{f.column}_mean"], row[f"{f.column}_ci95"]) for f in metrics)]
+                 *(fmt_cell(row[f"{f.column}_mean"], row[f"{f.column}_ci95"],
+                            n if 0 < n < seeds else None) for f, n in zip(metrics, counts,
+                                                                          strict=True))]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -372,8 +378,9 @@ def make_report(sweep_dir: Path, out_dir: Path | None = None, timeseries: bool =
         "",
         f"{runs} runs from `{sweep_dir}`; lines: {', '.join(series)}; seeds "
         f"{', '.join(map(str, seeds))}. Each cell is the mean over seeds ± the half-width "
-        "of its 95 % confidence interval (Student's t); a run's segments of equal volume are "
-        "averaged first. Definitions: docs/metrics.md. Every controller gets the same "
+        "of its 95 % confidence interval (Student's t), (n=k) where only k seeds have a "
+        "value; a run's segments of equal volume are averaged first. Definitions: "
+        "docs/metrics.md. Every controller gets the same "
         "demand for a seed: where fewer vehicles entered, the others were held outside the "
         "network, and their wait is not in the waiting times.",
         "",

@@ -95,6 +95,19 @@ def test_report_from_results_alone(tmp_path: Path) -> None:
     assert first["Mean waiting time of EVs (s)"] == "-"
 
 
+def test_a_cell_over_fewer_seeds_than_its_row_says_how_many(tmp_path: Path) -> None:
+    table = synthetic(seeds=3)
+    older = table.seed == 3  # a run from before time loss was recorded
+    table.loc[older, "mean_time_loss_s_nonev"] = math.nan
+    write_results(table, tmp_path)
+    rows = parse_markdown_table(make_report(tmp_path, timeseries=False).markdown.read_text())
+    first = rows[0]
+    assert first["seeds"] == "3"
+    assert first["Mean time loss of non-EVs (s)"].endswith("(n=2)")
+    assert "(n=" not in first["Mean queue length (vehicles)"]
+    assert first["Mean waiting time of EVs (s)"] == "-"  # none at all: no count to give
+
+
 def test_report_of_a_directory_without_results_is_one_line(
         capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
     with pytest.raises(ReportError, match="results.parquet"):
