@@ -2,30 +2,41 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
+
+import msgspec
 
 from logs.ev_trips import EvTrip, EvTrips
 from logs.metrics import Metrics
 from logs.reader import LogError, RunLog, iter_records
 
 
+def _fed(path: Path, sink: Callable[[str, msgspec.Struct, int], None]) -> RunLog:
+    """Every record of the log, in order, into `sink`; what else the log said."""
+    log = RunLog(path)
+    for topic, record, t_ns in iter_records(path, log):
+        sink(topic, record, t_ns)
+    return log
+
+
+def _not_a_run_log(path: Path) -> LogError:
+    return LogError(f"{path} holds no /run/setup record: not a vtl run log")
+
+
 def metrics_from_log(path: Path) -> tuple[dict, RunLog]:
     """The summary recomputed from the log's records, and what else the log said."""
-    log = RunLog(path)
     metrics = Metrics()
-    for topic, record, t_ns in iter_records(path, log):
-        metrics(topic, record, t_ns)
+    log = _fed(path, metrics)
     if metrics.setup is None:
-        raise LogError(f"{path} holds no /run/setup record: not a vtl run log")
+        raise _not_a_run_log(path)
     return metrics.summary(), log
 
 
 def ev_trips_from_log(path: Path) -> tuple[list[EvTrip], RunLog]:
     """Each EV's trip (logs.ev_trips), from the log's records."""
-    log = RunLog(path)
     trips = EvTrips()
-    for topic, record, t_ns in iter_records(path, log):
-        trips(topic, record, t_ns)
+    log = _fed(path, trips)
     if trips.zone_radius_m is None:
-        raise LogError(f"{path} holds no /run/setup record: not a vtl run log")
+        raise _not_a_run_log(path)
     return trips.trips(), log
