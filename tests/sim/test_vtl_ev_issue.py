@@ -2,9 +2,10 @@
 
 `vtl run` as a user makes it (its defaults), the runs made by `vtl sweep` two at a time.
 What is asserted holds on both seeds; the issue's EV target (mean wait below 0.5 s) does
-not and is not asserted: the EVs that wait do so queued beyond the control zone behind
-the backlog of 1600 pcu/lane/h, a demand about twice what the junction can serve
-(docs/vtl-ev.md, "What the issue asks and is not met yet").
+not on this ramp and is not asserted for it: the EVs that wait do so queued beyond the
+control zone behind the backlog of 1600 pcu/lane/h, a demand about twice what the
+junction can serve (docs/vtl-ev.md, "What the issue asks and is not met yet"). With the
+ramp peaking at 1000 pcu/lane/h instead, it holds, and that is asserted.
 """
 
 from __future__ import annotations
@@ -44,6 +45,24 @@ def lossy(tmp_path_factory: pytest.TempPathFactory) -> dict[tuple[str, int], dic
                   'controller = "vtl-ev"\n"channel.loss" = 0.2')
     assert len(runs) == 2
     return runs
+
+
+@pytest.fixture(scope="module")
+def lower_peak(tmp_path_factory: pytest.TempPathFactory) -> dict[tuple[str, int], dict]:
+    runs = _sweep(tmp_path_factory.mktemp("issue") / "peak1000", f"seed = {list(SEEDS)}",
+                  'controller = "vtl-ev"\nvolumes_pcu_per_lane_h = [400, 800, 1000, 800, 400]')
+    assert len(runs) == 2
+    return runs
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_evs_do_not_wait_when_the_peak_is_one_the_junction_can_serve(
+        lower_peak: dict, seed: int) -> None:
+    s = lower_peak[("vtl-ev", seed)]
+    assert [seg["pcu_per_lane_h"] for seg in s["segments"]] == [400, 800, 1000, 800, 400]
+    assert s["evs"] > 0
+    assert s["mean_wait_s_ev"] < 0.5  # the issue's EV target (0.0 s on both seeds)
+    assert s["collisions"] == 0
 
 
 @pytest.mark.parametrize("seed", SEEDS)
