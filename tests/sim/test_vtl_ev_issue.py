@@ -39,20 +39,24 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[tuple[str, int], dict
     return runs
 
 
+def _vtl_ev_on_both_seeds(factory: pytest.TempPathFactory, name: str,
+                          base: str) -> dict[tuple[str, int], dict]:
+    """vtl-ev alone on the issue's seeds, with `base` (TOML lines) on top of its defaults."""
+    runs = _sweep(factory.mktemp("issue") / name, f"seed = {list(SEEDS)}",
+                  f'controller = "vtl-ev"\n{base}')
+    assert len(runs) == len(SEEDS)
+    return runs
+
+
 @pytest.fixture(scope="module")
 def lossy(tmp_path_factory: pytest.TempPathFactory) -> dict[tuple[str, int], dict]:
-    runs = _sweep(tmp_path_factory.mktemp("issue") / "lossy", f"seed = {list(SEEDS)}",
-                  'controller = "vtl-ev"\n"channel.loss" = 0.2')
-    assert len(runs) == 2
-    return runs
+    return _vtl_ev_on_both_seeds(tmp_path_factory, "lossy", '"channel.loss" = 0.2')
 
 
 @pytest.fixture(scope="module")
 def lower_peak(tmp_path_factory: pytest.TempPathFactory) -> dict[tuple[str, int], dict]:
-    runs = _sweep(tmp_path_factory.mktemp("issue") / "peak1000", f"seed = {list(SEEDS)}",
-                  'controller = "vtl-ev"\nvolumes_pcu_per_lane_h = [400, 800, 1000, 800, 400]')
-    assert len(runs) == 2
-    return runs
+    return _vtl_ev_on_both_seeds(tmp_path_factory, "peak1000",
+                                 "volumes_pcu_per_lane_h = [400, 800, 1000, 800, 400]")
 
 
 @pytest.mark.parametrize("seed", SEEDS)
