@@ -1,8 +1,9 @@
 """Each EV's trip through the junction, from a run's records: where it lost its time.
 
-The summary gives the EVs' mean wait and time loss; this says, EV by EV, when it came,
-on which approach lane, when it crossed the stop line, how often and how long it halted,
-and where its time loss (SUMO's, docs/metrics.md) was lost:
+The summary gives the EVs' mean wait and time loss; this says, EV by EV, when it came
+(and how long it had waited to enter the network: SUMO's depart delay), on which
+approach lane, when it crossed the stop line, how often and how long it halted, and
+where its time loss (SUMO's, docs/metrics.md) was lost:
 
 - beyond_zone: on the approach, farther from the stop line than the control zone;
 - zone: on the approach, within the zone (where the ITC plans it);
@@ -27,7 +28,8 @@ PLACES = ("beyond_zone", "zone", "junction", "elsewhere")
 @dataclass
 class EvTrip:
     vehicle_id: str
-    departed_s: float
+    departed_s: float  # when it entered the network
+    depart_delay_s: float | None = None  # how long after its departure time (None: older log)
     lane_id: str = ""  # the approach lane it was first seen on ("" if never on one)
     crossed_s: float | None = None  # when it crossed the stop line
     wait_s: float = 0.0  # time at < 0.1 m/s, as the summary counts it
@@ -51,9 +53,13 @@ class EvTrips:
             self.zone_radius_m = record.zone_radius_m
             self._step_s = record.step_ns / NS_PER_S
         elif isinstance(record, r.Departed):
-            for spawn in record.vehicles:
+            delays = record.depart_delay_s
+            for i, spawn in enumerate(record.vehicles):
                 if spawn.station_type == "ev":
-                    self._trips[spawn.vehicle_id] = EvTrip(spawn.vehicle_id, t_ns / NS_PER_S)
+                    self._trips[spawn.vehicle_id] = EvTrip(
+                        spawn.vehicle_id, t_ns / NS_PER_S,
+                        depart_delay_s=delays[i] if len(delays) == len(record.vehicles)
+                        else None)
         elif isinstance(record, r.GroundTruth) and self._trips:
             self._on_truth(record, t_ns)
 
@@ -93,6 +99,7 @@ def trip_dict(trip: EvTrip) -> dict[str, object]:
     known = trip.time_loss_s is not None
     split = {p: round(s, 3) for p, s in trip.loss_by_place_s.items()}
     return {"vehicle_id": trip.vehicle_id, "departed_s": trip.departed_s,
+            "depart_delay_s": trip.depart_delay_s,
             "lane_id": trip.lane_id, "crossed_s": trip.crossed_s,
             "wait_s": round(trip.wait_s, 3), "halts": trip.halts,
             "time_loss_s": trip.time_loss_s, "time_loss_by_place_s": split if known else None}

@@ -13,6 +13,13 @@ recomputed from its log are the same by construction. Definitions:
   time. A vehicle that slows down for its slot instead of stopping loses time without
   waiting: the two together say how much of a delay is spent at a standstill (null in
   logs made before it).
+- depart delay: SUMO's departDelay of a vehicle, how long after its departure time it
+  could enter the network (its entry lane was full until then); mean over the same
+  vehicles. Waiting time and time loss start only once a vehicle is in the network, so
+  where queues reach back to the network's edge a controller's delay is partly here.
+  `mean_waiting_to_enter_veh`: the vehicles due to depart that could not yet enter,
+  sampled with the queue; `waiting_to_enter_at_end`: those still outside when the run
+  ended, counted in no mean (both null in logs made before they were recorded).
 - queue: vehicles on the approaches within the control zone that have not
   crossed the stop line, sampled each simulated second; `mean_halting_veh`
   counts those of them at speed < 0.1 m/s.
@@ -42,6 +49,7 @@ QUEUE_SAMPLE_NS = NS_PER_S  # the queue is sampled once per simulated second
 SUMMARY_KEYS = (
     "sim_time_s", "departed", "arrived", "mean_wait_s_ev", "mean_wait_s_nonev",
     "mean_time_loss_s_ev", "mean_time_loss_s_nonev",
+    "mean_depart_delay_s_ev", "mean_depart_delay_s_nonev", "mean_waiting_to_enter_veh",
     "mean_queue_veh", "mean_halting_veh", "throughput_pcu_ln_h", "collisions",
     "frames_sent", "frames_delivered", "frames_dropped", "wall_s", "rtf",
 )
@@ -57,7 +65,10 @@ class _Bucket:
     waits_nonev: list[float] = field(default_factory=list)
     losses_ev: list[float] = field(default_factory=list)
     losses_nonev: list[float] = field(default_factory=list)
+    delays_ev: list[float] = field(default_factory=list)
+    delays_nonev: list[float] = field(default_factory=list)
     queue_samples: list[int] = field(default_factory=list)
+    entering_samples: list[int] = field(default_factory=list)
     halting_samples: list[int] = field(default_factory=list)
     crossed_pcu: float = 0.0
     collisions: int = 0
@@ -75,6 +86,7 @@ class _Vehicle:
     pcu: float
     wait_s: float = 0.0
     time_loss_s: float = 0.0
+    depart_delay_s: float | None = None  # None: not in the log (older logs)
     approaching: bool = False
 
 
@@ -98,6 +110,7 @@ class Metrics:
         self._rejected: Counter[str] = Counter()
         self._latency_sum_ns = 0
         self._has_time_loss = False  # logs made before it was recorded have none
+        self._waiting_to_enter: int | None = None  # at the latest step (None: not recorded)
 
     # -- the sink ---------------------------------------------------------------
     def __call__(self, topic: str, record: msgspec.Struct, t_ns: int) -> None:
@@ -127,10 +140,15 @@ class Metrics:
     def _on_Departed(self, rec: r.Departed, t_ns: int) -> None:
         assert self.setup is not None, "RunSetup must come first"
         seg = self._segment_of(t_ns)
-        for spawn in rec.vehicles:
+        delays = rec.depart_delay_s
+        if delays and len(delays) != len(rec.vehicles):
+            raise ValueError(f"departures at {t_ns / NS_PER_S:g} s: {len(delays)} depart "
+                             f"delays for {len(rec.vehicles)} vehicles")
+        for i, spawn in enumerate(rec.vehicles):
             pcu = self.setup.pcu_by_type.get(spawn.type_id, 1.0)
             self._vehicles[spawn.vehicle_id] = _Vehicle(
-                -1 if seg is None else seg, spawn.station_type == "ev", pcu
+                -1 if seg is None else seg, spawn.station_type == "ev", pcu,
+                depart_delay_s=delays[i] if delays else None,
             )
             for bucket in self._targets(t_ns):
                 bucket.departed += 1
@@ -167,10 +185,13 @@ class Metrics:
         targets = self._targets(t_ns)
         for bucket in targets:
             bucket.crossed_pcu += crossed
+        self._waiting_to_enter = rec.waiting_to_enter
         if t_ns % QUEUE_SAMPLE_NS == 0:
             for bucket in targets:
                 bucket.queue_samples.append(queue)
                 bucket.halting_samples.append(halting)
+                if rec.waiting_to_enter is not None:
+                    bucket.entering_samples.append(rec.waiting_to_enter)
 
     def _on_Arrived(self, rec: r.Arrived, t_ns: int) -> None:
         for bucket in self._targets(t_ns):
@@ -230,6 +251,9 @@ class Metrics:
                 if self._has_time_loss:
                     (bucket.losses_ev if vehicle.is_ev else bucket.losses_nonev).append(
                         vehicle.time_loss_s)
+                if vehicle.depart_delay_s is not None:
+                    (bucket.delays_ev if vehicle.is_ev else bucket.delays_nonev).append(
+                        vehicle.depart_delay_s)
         profile_s = sum(setup.segments_s)
         out: dict[str, Any] = {"run_name": setup.run_name, "controller": setup.controller,
                                "seed": setup.seed}
@@ -250,6 +274,7 @@ class Metrics:
             segments.append(seg)
         out["segments"] = segments
         out["unfinished"] = out["departed"] - out["arrived"]
+        out["waiting_to_enter_at_end"] = self._waiting_to_enter
         out["radio"] = {
             "by_type": {k: dict(sorted(v.items())) for k, v in sorted(self._by_type.items())},
             "dropped_by_reason": dict(sorted(self._drop_reasons.items())),
@@ -273,9 +298,12 @@ class Metrics:
             "mean_wait_s_nonev": _mean(b.waits_nonev),
             "mean_time_loss_s_ev": _mean(b.losses_ev),
             "mean_time_loss_s_nonev": _mean(b.losses_nonev),
+            "mean_depart_delay_s_ev": _mean(b.delays_ev),
+            "mean_depart_delay_s_nonev": _mean(b.delays_nonev),
             "evs": len(b.waits_ev),
             "mean_queue_veh": _mean(b.queue_samples),
             "mean_halting_veh": _mean(b.halting_samples),
+            "mean_waiting_to_enter_veh": _mean(b.entering_samples),
             "throughput_pcu_ln_h": b.crossed_pcu / lane_hours if lane_hours > 0 else None,
             "collisions": b.collisions,
             "frames_sent": b.frames_sent,

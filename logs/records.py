@@ -43,10 +43,16 @@ class GroundTruth(msgspec.Struct, frozen=True, kw_only=True):
     # SUMO's time loss of each vehicle since it departed, s: the time lost against driving
     # at the highest speed its lanes allow it, waiting included. Empty in older logs.
     time_loss_s: list[float] = msgspec.field(default_factory=list)
+    # Vehicles whose departure time has come but that SUMO could not yet insert (their
+    # entry lane was full): a queue beyond the network's edge. None in older logs.
+    waiting_to_enter: int | None = None
 
 
 class Departed(msgspec.Struct, frozen=True, kw_only=True):
     vehicles: list[Spawn]
+    # SUMO's departDelay of each vehicle, s: how long after its departure time it could be
+    # inserted (the entry lane was full until then). Empty in older logs.
+    depart_delay_s: list[float] = msgspec.field(default_factory=list)
 
 
 class Arrived(msgspec.Struct, frozen=True, kw_only=True):

@@ -75,7 +75,10 @@ TABLE_KEYS = (
     ("pcu_per_lane_h", "pcu/ln/h"), ("departed", "departed"), ("arrived", "arrived"),
     ("mean_wait_s_ev", "wait EV s"), ("mean_wait_s_nonev", "wait non-EV s"),
     ("mean_time_loss_s_ev", "loss EV s"), ("mean_time_loss_s_nonev", "loss non-EV s"),
-    ("mean_queue_veh", "queue veh"), ("throughput_pcu_ln_h", "thru pcu/ln/h"),
+    ("mean_depart_delay_s_ev", "enter delay EV s"),
+    ("mean_depart_delay_s_nonev", "enter delay non-EV s"),
+    ("mean_queue_veh", "queue veh"), ("mean_waiting_to_enter_veh", "outside veh"),
+    ("throughput_pcu_ln_h", "thru pcu/ln/h"),
     ("collisions", "collisions"), ("frames_sent", "frames tx"),
     ("frames_delivered", "delivered"), ("frames_dropped", "dropped"), ("rtf", "rtf"),
 )
@@ -91,6 +94,9 @@ def summary_table(summary: dict) -> str:
     head = (f"controller {summary['controller']}, seed {summary['seed']}, "
             f"{summary['sim_time_s']:.1f} s simulated in {_fmt(summary.get('wall_s'))} s "
             f"(rtf {_fmt(summary.get('rtf'))}), {summary['unfinished']} vehicles unfinished")
+    outside = summary.get("waiting_to_enter_at_end")
+    if outside:  # counted in no mean: they never got in
+        head += f", {outside} never entered (their entry lane stayed full)"
     return "\n".join([head, *lines])
 
 
@@ -305,12 +311,14 @@ def ev_table(trips: list[EvTrip]) -> str:
     """The EVs' trips as a table (logs.ev_trips)."""
     if not trips:
         return "no EV in this run"
-    head = ["EV", "departed s", "lane", "crossed s", "halts", "wait s", "time loss s",
+    head = ["EV", "departed s", "enter delay s", "lane", "crossed s", "halts", "wait s",
+            "time loss s",
             *(f"{p.replace('_', ' ')} s" for p in PLACES)]
     rows = [head]
     for t in trips:
         split = t.loss_by_place_s if t.time_loss_s is not None else {}
-        rows.append([t.vehicle_id, f"{t.departed_s:.1f}", t.lane_id or "-",
+        rows.append([t.vehicle_id, f"{t.departed_s:.1f}", _fmt(t.depart_delay_s),
+                     t.lane_id or "-",
                      _fmt(t.crossed_s), str(t.halts), _fmt(t.wait_s), _fmt(t.time_loss_s),
                      *(_fmt(split.get(p)) for p in PLACES)])
     widths = [max(len(row[i]) for row in rows) for i in range(len(head))]

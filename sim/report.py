@@ -62,6 +62,12 @@ FIGURES = (
     MetricFigure("mean_time_loss_s_nonev", "time_loss_nonev.png", "Mean time loss of non-EVs",
                  "s"),
     MetricFigure("mean_time_loss_s_ev", "time_loss_ev.png", "Mean time loss of EVs", "s"),
+    # Waiting and time loss start at entry: where queues reach the network's edge, part of
+    # a controller's delay is spent outside it, waiting to enter.
+    MetricFigure("mean_depart_delay_s_nonev", "enter_delay_nonev.png",
+                 "Mean delay before entering, non-EVs", "s"),
+    MetricFigure("mean_depart_delay_s_ev", "enter_delay_ev.png",
+                 "Mean delay before entering, EVs", "s"),
     MetricFigure("mean_queue_veh", "queue.png", "Mean queue length", "vehicles"),
     MetricFigure("throughput_pcu_ln_h", "throughput.png", "Throughput", "pcu/lane/h"),
 )

@@ -351,7 +351,8 @@ class Run:
     def _record_truth(self, recorder: Recorder, truth: StepTruth) -> None:
         t = truth.t_ns
         if truth.departed:
-            recorder.write("/sim/departed", rec.Departed(vehicles=truth.departed), t)
+            recorder.write("/sim/departed", rec.Departed(vehicles=truth.departed,
+                                                        depart_delay_s=truth.depart_delay_s), t)
         recorder.write("/sim/ground_truth", truth.ground_truth(), t)
         if truth.arrived:
             recorder.write("/sim/arrived", rec.Arrived(ids=truth.arrived), t)

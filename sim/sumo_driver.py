@@ -54,6 +54,8 @@ class StepTruth:
     states: list[VehicleState]
     collisions: list[Collision]  # new vehicle pairs only
     time_loss_s: list[float]  # SUMO's time loss of each vehicle in `states` so far
+    depart_delay_s: list[float]  # SUMO's departDelay of each vehicle in `departed`
+    waiting_to_enter: int  # vehicles due to depart that SUMO could not insert yet
 
     def ground_truth(self) -> GroundTruth:
         s = self.states
@@ -69,6 +71,7 @@ class StepTruth:
             lane_pos_m=[v.lane_pos_m for v in s],
             dist_to_stop_m=[v.dist_to_stop_m for v in s],
             time_loss_s=self.time_loss_s,
+            waiting_to_enter=self.waiting_to_enter,
         )
 
 
@@ -132,6 +135,8 @@ class SumoDriver:
         for vid in departed_ids:
             libsumo.vehicle.subscribe(vid, _VARS)
         departed = [self._spawn(vid) for vid in departed_ids]
+        # For the metrics only, like the time loss: the queue beyond the network's edge.
+        delays = [round(libsumo.vehicle.getDepartDelay(vid), 3) for vid in departed_ids]
         arrived = list(libsumo.simulation.getArrivedIDList())
         results = libsumo.vehicle.getAllSubscriptionResults()
         ids = sorted(results)
@@ -139,7 +144,7 @@ class SumoDriver:
         # To the millisecond: finer says nothing, and each digit goes into every step's record.
         losses = [round(float(results[vid][libsumo.VAR_TIMELOSS]), 3) for vid in ids]
         return StepTruth(self._k, t_ns, departed, arrived, states, self._new_collisions(),
-                         losses)
+                         losses, delays, len(libsumo.simulation.getPendingVehicles()))
 
     def _spawn(self, vid: str) -> Spawn:
         type_id = libsumo.vehicle.getTypeID(vid)

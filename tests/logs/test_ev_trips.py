@@ -1,4 +1,5 @@
-"""Each EV's trip from hand-made records: where its time was lost, its halts, the CLI."""
+"""Each EV's trip from hand-made records: where its time was lost, its halts, its delay
+before entering, the CLI."""
 
 from __future__ import annotations
 
@@ -34,7 +35,8 @@ def _records(with_loss: bool = True) -> list[tuple[str, msgspec.Struct, int]]:
         segments_pcu_per_lane_h=(400.0,), zone_radius_m=200.0, inbound_lanes=8,
         pcu_by_type={"car": 1.0, "ev": 1.0}), 0)]
     out.append(("/sim/departed", rec.Departed(vehicles=[
-        factories.spawn("c1"), factories.spawn("e1", station="ev")]), STEP_NS))
+        factories.spawn("c1"), factories.spawn("e1", station="ev")],
+        depart_delay_s=[0.0, 12.5] if with_loss else []), STEP_NS))
     for k, (lane, dist, speed, loss) in enumerate(EV_STEPS, start=1):
         out.append(("/sim/ground_truth", rec.GroundTruth(
             k=k, ids=["c1", "e1"], x_m=[0.0, 3.0], y_m=[9.0, 90.0], speed_mps=[0.0, speed],
@@ -54,6 +56,7 @@ def _trips(with_loss: bool = True) -> EvTrips:
 def test_an_evs_time_loss_is_split_by_where_it_was_lost() -> None:
     (trip,) = _trips().trips()  # the car is not an EV
     assert (trip.vehicle_id, trip.lane_id, trip.departed_s) == ("e1", "N_in_1", 0.1)
+    assert trip.depart_delay_s == 12.5  # its own, not the car's
     assert trip.crossed_s == pytest.approx(0.6)  # the first step off the approach
     assert trip.halts == 2 and trip.wait_s == pytest.approx(0.3)
     assert trip.time_loss_s == pytest.approx(1.0)
@@ -68,6 +71,7 @@ def test_an_evs_time_loss_is_split_by_where_it_was_lost() -> None:
 def test_a_log_without_time_loss_still_gives_halts_and_waits() -> None:
     (trip,) = _trips(with_loss=False).trips()
     assert trip.time_loss_s is None and trip.halts == 2
+    assert trip.depart_delay_s is None  # not recorded: unknown, not 0
 
 
 def test_vtl_replay_evs_prints_each_ev(tmp_path: Path,
@@ -83,3 +87,4 @@ def test_vtl_replay_evs_prints_each_ev(tmp_path: Path,
     assert main(["replay", "evs", "--json", str(path)]) == 0
     (trip,) = json.loads(capsys.readouterr().out)
     assert trip["halts"] == 2 and trip["time_loss_by_place_s"]["zone"] == 0.6
+    assert trip["depart_delay_s"] == 12.5 and table[1].split()[2] == "12.50"

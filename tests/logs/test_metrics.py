@@ -12,21 +12,27 @@ from tests import factories
 STEP_NS = 100_000_000
 
 
-def _fed(losses: list[list[float]] | None) -> Metrics:
-    """Two vehicles (a car and an EV) for three steps; the car halts in the last two."""
+def _fed(losses: list[list[float]] | None, delays: list[float] | None = None,
+         outside: list[int] | None = None) -> Metrics:
+    """Two vehicles (a car and an EV) for three steps; the car halts in the last two.
+    delays: their depart delays; outside: vehicles waiting to enter, at each step (steps of
+    1 s here, so each is a queue sample)."""
     m = Metrics()
     m("/run/setup", rec.RunSetup(
         run_name="t", controller="vtl-ev", seed=1, step_ns=STEP_NS, segments_s=(10.0,),
         segments_pcu_per_lane_h=(400.0,), zone_radius_m=200.0, inbound_lanes=8,
         pcu_by_type={"car": 1.0, "ev": 1.0}), 0)
     m("/sim/departed", rec.Departed(vehicles=[factories.spawn("c1"),
-                                              factories.spawn("e1", station="ev")]), STEP_NS)
+                                              factories.spawn("e1", station="ev")],
+                                    depart_delay_s=delays or []), STEP_NS)
     for k, speeds in enumerate(([5.0, 10.0], [0.0, 10.0], [0.0, 13.0]), start=1):
         m("/sim/ground_truth", rec.GroundTruth(
             k=k, ids=["c1", "e1"], x_m=[0.0, 3.0], y_m=[50.0, 90.0], speed_mps=speeds,
             accel_mps2=[0.0, 0.0], heading_deg=[180.0, 180.0], lane_id=["N_in_0", "N_in_1"],
             lane_pos_m=[150.0, 110.0], dist_to_stop_m=[40.0, 80.0],
-            time_loss_s=[] if losses is None else losses[k - 1]), k * STEP_NS)
+            time_loss_s=[] if losses is None else losses[k - 1],
+            waiting_to_enter=None if outside is None else outside[k - 1]),
+          k * (10 * STEP_NS if outside is not None else STEP_NS))
     return m
 
 
@@ -54,3 +60,28 @@ def test_a_log_without_time_loss_has_none_not_zero() -> None:
 def test_a_time_loss_column_of_the_wrong_length_is_an_error() -> None:
     with pytest.raises(ValueError, match="ground truth of step 1: 1 time losses for 2 vehicles"):
         _fed([[0.1], [0.1], [0.1]])
+
+
+def test_depart_delays_and_the_vehicles_outside_are_averaged() -> None:
+    s = _fed([[0.0, 0.0]] * 3, delays=[4.5, 1.5], outside=[2, 6, 3]).summary()
+    assert (s["mean_depart_delay_s_nonev"], s["mean_depart_delay_s_ev"]) == (4.5, 1.5)
+    assert s["segments"][0]["mean_depart_delay_s_nonev"] == 4.5
+    assert s["mean_waiting_to_enter_veh"] == pytest.approx(11 / 3)  # sampled each second
+    assert s["waiting_to_enter_at_end"] == 3  # the last step's, not the mean
+
+
+def test_a_log_without_depart_delays_has_none_not_zero() -> None:
+    s = _fed(None).summary()
+    assert s["mean_depart_delay_s_nonev"] is None and s["mean_depart_delay_s_ev"] is None
+    assert s["mean_waiting_to_enter_veh"] is None and s["waiting_to_enter_at_end"] is None
+    old = b'{"vehicles": []}'  # a departure record written before the delays
+    assert msgspec.json.decode(old, type=rec.Departed).depart_delay_s == []
+    assert msgspec.json.decode(b'{"k": 1, "ids": [], "x_m": [], "y_m": [], "speed_mps": [], '
+                               b'"accel_mps2": [], "heading_deg": [], "lane_id": [], '
+                               b'"lane_pos_m": [], "dist_to_stop_m": []}',
+                               type=rec.GroundTruth).waiting_to_enter is None
+
+
+def test_a_depart_delay_column_of_the_wrong_length_is_an_error() -> None:
+    with pytest.raises(ValueError, match="departures at 0.1 s: 1 depart delays for 2 vehicles"):
+        _fed(None, delays=[1.0])

@@ -42,6 +42,8 @@ def synthetic(controllers: tuple[str, ...] = ("fixed", "vtl-ev"), seeds: int = 3
                                  "mean_wait_s_nonev": 1.0 * seed, "mean_wait_s_ev": math.nan,
                                  "mean_time_loss_s_nonev": 2.0 * seed,
                                  "mean_time_loss_s_ev": math.nan,
+                                 "mean_depart_delay_s_nonev": 0.5 * seed,
+                                 "mean_depart_delay_s_ev": math.nan,
                                  "mean_queue_veh": float(seed + i),
                                  "throughput_pcu_ln_h": 100.0 + (c == "vtl-ev") * 50,
                                  "controller": c, "seed": seed, "profile": "smoke",

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import xml.etree.ElementTree as ET
 from collections import defaultdict
 from collections.abc import Callable
 
@@ -16,7 +17,9 @@ pytestmark = pytest.mark.slow
 STEP_NS = 100_000_000  # the default 0.1 s step
 METRIC_KEYS = (
     "sim_time_s", "departed", "arrived", "mean_wait_s_ev", "mean_wait_s_nonev",
-    "mean_time_loss_s_ev", "mean_time_loss_s_nonev", "mean_queue_veh", "throughput_pcu_ln_h",
+    "mean_time_loss_s_ev", "mean_time_loss_s_nonev", "mean_depart_delay_s_ev",
+    "mean_depart_delay_s_nonev", "mean_waiting_to_enter_veh", "mean_queue_veh",
+    "throughput_pcu_ln_h",
     "collisions", "frames_sent", "frames_delivered", "frames_dropped", "wall_s", "rtf",
 )
 SMOKE_VOLUMES = [400, 800, 1600, 800, 400]
@@ -72,6 +75,22 @@ def test_summary_values_are_sane(reference: CliRun) -> None:
         assert seg["collisions"] == 0
     # The ramp: more demand in the 1600 pcu/lane/h segment than in the first 400 one.
     assert segs[2]["departed"] > segs[0]["departed"]
+
+
+def test_every_vehicle_due_either_entered_or_is_counted_outside(
+        smoke_run: Callable[..., CliRun]) -> None:
+    # Legs of 60 m hold some 7 cars a lane: the queue at the red reaches the network's edge.
+    run = smoke_run("--seed", "1", "--set", "scenario.leg_length_m=60", "--set",
+                    "itc.zone_radius_m=40")
+    s = run.summary
+    departs = [float(v.get("depart"))
+               for v in ET.parse(run.run_dir / "demand.rou.xml").getroot().iter("vehicle")]
+    due = sum(1 for t in departs if t <= s["sim_time_s"])
+    assert s["waiting_to_enter_at_end"] > 0
+    assert s["departed"] + s["waiting_to_enter_at_end"] == due
+    assert s["mean_depart_delay_s_nonev"] > 0 and s["mean_waiting_to_enter_veh"] > 0
+    for seg in s["segments"]:
+        assert seg["mean_depart_delay_s_nonev"] >= 0 and seg["mean_waiting_to_enter_veh"] >= 0
 
 
 def test_other_volumes_drive_the_demand_and_the_segments(
