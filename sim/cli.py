@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
 from pathlib import Path
 
@@ -404,6 +405,12 @@ def _dispatch(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         print("vtl: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        # Whatever read the output stopped reading (`vtl replay metrics F | head`): end
+        # quietly, as other command-line tools do. Python would still flush to the closed
+        # pipe on exit and complain, so the output goes nowhere from here.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141  # 128 + SIGPIPE, what a shell reports for a tool ended so
 
 
 if __name__ == "__main__":

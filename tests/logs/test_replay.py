@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import io
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -108,3 +110,16 @@ def test_an_mcap_without_run_setup_is_not_a_run_log(capsys: pytest.CaptureFixtur
         metrics_from_log(path)
     code, _, err = replay(capsys, str(path), "--json")
     error_line(code, err)
+
+
+@pytest.mark.slow
+def test_output_into_a_closed_pipe_ends_quietly(run_dir: Path) -> None:
+    """`vtl replay metrics F | head -1`: no traceback once the reader has gone."""
+    proc = subprocess.Popen([sys.executable, "-m", "sim.cli", "replay", "metrics",
+                             str(run_dir / "run.mcap")],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    assert proc.stdout is not None and proc.stderr is not None
+    proc.stdout.close()  # long before the child, still importing, writes anything
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=60) == 141, err
+    assert err == ""
