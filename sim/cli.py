@@ -6,6 +6,7 @@ import argparse
 import json
 import logging
 import os
+import select
 import sys
 from pathlib import Path
 
@@ -406,11 +407,23 @@ def _dispatch(args: argparse.Namespace) -> int:
         print("vtl: interrupted", file=sys.stderr)
         return 130
     except BrokenPipeError:
+        if not _stdout_closed():
+            raise  # another pipe (a worker's) broke: that is a failure to show
         # Whatever read the output stopped reading (`vtl replay metrics F | head`): end
         # quietly, as other command-line tools do. Python would still flush to the closed
         # pipe on exit and complain, so the output goes nowhere from here.
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141  # 128 + SIGPIPE, what a shell reports for a tool ended so
+
+
+def _stdout_closed() -> bool:
+    """Whether standard output is a pipe that nobody reads any more."""
+    try:
+        poller = select.poll()
+        poller.register(sys.stdout.fileno(), select.POLLOUT)
+        return any(events & (select.POLLERR | select.POLLHUP) for _, events in poller.poll(0))
+    except (OSError, ValueError, AttributeError):  # no poll(), or stdout without a descriptor
+        return False
 
 
 if __name__ == "__main__":
