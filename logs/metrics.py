@@ -5,8 +5,9 @@ The same accumulator is fed live by the recorder during a run and by
 recomputed from its log are the same by construction. Definitions:
 
 - waiting time: time a vehicle spends at speed < 0.1 m/s from departure to
-  arrival (or to the end of the run); mean over the vehicles that departed in
-  a segment, EVs and non-EVs apart (null when there are none).
+  arrival (or to the end of the run); mean over the vehicles due to depart in a
+  segment (its departure time, not when it could enter: it belongs to that segment's
+  demand; in older logs, when it entered), EVs and non-EVs apart (null when none).
 - time loss: SUMO's timeLoss of a vehicle when last seen (time lost against driving
   at the highest speed its lanes allow it; a halted step counts almost in full, so it
   is hardly ever below the waiting time); mean over the same vehicles as the waiting
@@ -139,18 +140,21 @@ class Metrics:
 
     def _on_Departed(self, rec: r.Departed, t_ns: int) -> None:
         assert self.setup is not None, "RunSetup must come first"
-        seg = self._segment_of(t_ns)
         delays = rec.depart_delay_s
         if delays and len(delays) != len(rec.vehicles):
             raise ValueError(f"departures at {t_ns / NS_PER_S:g} s: {len(delays)} depart "
                              f"delays for {len(rec.vehicles)} vehicles")
         for i, spawn in enumerate(rec.vehicles):
             pcu = self.setup.pcu_by_type.get(spawn.type_id, 1.0)
+            # A vehicle belongs to the segment of its departure time, the demand it is part
+            # of, even when it could enter only later (older logs: when it entered).
+            due_ns = t_ns - round(delays[i] * NS_PER_S) if delays else t_ns
+            seg = self._segment_of(due_ns)
             self._vehicles[spawn.vehicle_id] = _Vehicle(
                 -1 if seg is None else seg, spawn.station_type == "ev", pcu,
                 depart_delay_s=delays[i] if delays else None,
             )
-            for bucket in self._targets(t_ns):
+            for bucket in self._targets(due_ns):
                 bucket.departed += 1
 
     def _on_GroundTruth(self, rec: r.GroundTruth, t_ns: int) -> None:

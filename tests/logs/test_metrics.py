@@ -10,6 +10,7 @@ from logs.metrics import Metrics
 from tests import factories
 
 STEP_NS = 100_000_000
+NS_PER_S = 1_000_000_000
 
 
 def _fed(losses: list[list[float]] | None, delays: list[float] | None = None,
@@ -85,3 +86,21 @@ def test_a_log_without_depart_delays_has_none_not_zero() -> None:
 def test_a_depart_delay_column_of_the_wrong_length_is_an_error() -> None:
     with pytest.raises(ValueError, match="departures at 0.1 s: 1 depart delays for 2 vehicles"):
         _fed(None, delays=[1.0])
+
+
+def test_a_vehicle_belongs_to_the_segment_of_its_departure_time_not_its_entry() -> None:
+    m = Metrics()
+    m("/run/setup", rec.RunSetup(
+        run_name="t", controller="fixed", seed=1, step_ns=STEP_NS, segments_s=(10.0, 10.0),
+        segments_pcu_per_lane_h=(400.0, 800.0), zone_radius_m=200.0, inbound_lanes=8,
+        pcu_by_type={"car": 1.0}), 0)
+    # Due at 7 s and at 11 s, both entering at 12 s; one due at 5 s entering in the drain.
+    m("/sim/departed", rec.Departed(vehicles=[factories.spawn("a"), factories.spawn("b")],
+                                    depart_delay_s=[5.0, 1.0]), 12 * NS_PER_S)
+    m("/sim/departed", rec.Departed(vehicles=[factories.spawn("c")], depart_delay_s=[20.0]),
+      25 * NS_PER_S)
+    s = m.summary()
+    assert [seg["departed"] for seg in s["segments"]] == [2, 1]
+    assert s["segments"][0]["mean_depart_delay_s_nonev"] == pytest.approx(12.5)
+    assert s["segments"][1]["mean_depart_delay_s_nonev"] == pytest.approx(1.0)
+    assert s["departed"] == 3
