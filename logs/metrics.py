@@ -31,6 +31,9 @@ recomputed from its log are the same by construction. Definitions:
   segment. Crossings, collisions and frames are assigned to the segment of
   their time; those after the profile's end (the drain) count for the whole
   run only. Whole-run throughput is over the profile's duration.
+- a log that stops early (the run was interrupted, or its file cut off): each figure
+  covers the time recorded. A segment it never reached has null everywhere, one it
+  reached in part its throughput over that part; `complete` is false.
 """
 
 from __future__ import annotations
@@ -243,6 +246,11 @@ class Metrics:
     def _on_Progress(self, rec: r.Progress, t_ns: int) -> None:
         self._wall_s[rec.segment] = rec.wall_s
 
+    @property
+    def complete(self) -> bool:
+        """Whether the run's end was recorded (not interrupted, nor its log cut off)."""
+        return -1 in self._wall_s
+
     # -- the summary ------------------------------------------------------------
     def summary(self) -> dict:
         assert self.setup is not None, "no RunSetup record: not a vtl run log"
@@ -259,22 +267,31 @@ class Metrics:
                     (bucket.delays_ev if vehicle.is_ev else bucket.delays_nonev).append(
                         vehicle.depart_delay_s)
         profile_s = sum(setup.segments_s)
+        # The time the log covers: all of it for a run that ended, else up to its last step.
+        covered_s = self._t_ns / NS_PER_S if not self.complete else float("inf")
         out: dict[str, Any] = {"run_name": setup.run_name, "controller": setup.controller,
-                               "seed": setup.seed}
+                               "seed": setup.seed, "complete": self.complete}
         out |= self._bucket_summary(self._run, self._t_ns / NS_PER_S, profile_s,
                                     self._wall_s.get(-1))
         # Throughput is over the profile's window: crossings in the drain do not count.
         in_window_pcu = sum(b.crossed_pcu for b in self._buckets)
-        lane_hours = setup.inbound_lanes * profile_s / 3600.0
+        lane_hours = setup.inbound_lanes * min(profile_s, covered_s) / 3600.0
         out["throughput_pcu_ln_h"] = in_window_pcu / lane_hours if lane_hours > 0 else None
         previous_wall = 0.0
         segments = []
+        start_s = 0.0
         for i, bucket in enumerate(self._buckets):
             wall = self._wall_s.get(i)
             seg_wall = None if wall is None else wall - previous_wall
             previous_wall = wall if wall is not None else previous_wall
+            duration_s = setup.segments_s[i]
+            seen_s = min(duration_s, max(0.0, covered_s - start_s))
+            start_s += duration_s
             seg = {"segment": i, "pcu_per_lane_h": setup.segments_pcu_per_lane_h[i]}
-            seg |= self._bucket_summary(bucket, setup.segments_s[i], setup.segments_s[i], seg_wall)
+            part = self._bucket_summary(bucket, seen_s, seen_s, seg_wall)
+            if seen_s == 0:  # never reached: nothing is known of it, not zero
+                part = dict.fromkeys(part)
+            seg |= part
             segments.append(seg)
         out["segments"] = segments
         out["unfinished"] = out["departed"] - out["arrived"]

@@ -31,6 +31,7 @@ class RunLog:
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     summary: dict | None = None
     truncated: bool = False  # the file ended before its footer (the writer died)
+    ended: bool = False  # the run's end was recorded (set once the records were read)
 
     @property
     def config(self) -> dict:

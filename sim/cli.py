@@ -305,6 +305,9 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     if log.truncated:
         print(f"warning: {args.file} is cut off (its writer died); the figures cover what is "
               "there", file=sys.stderr)
+    elif not log.ended:
+        print(f"warning: the run in {args.file} did not end (it was interrupted, or its "
+              "process died); the figures cover what is there", file=sys.stderr)
     print(text)
     return 0
 

@@ -104,3 +104,42 @@ def test_a_vehicle_belongs_to_the_segment_of_its_departure_time_not_its_entry() 
     assert s["segments"][0]["mean_depart_delay_s_nonev"] == pytest.approx(12.5)
     assert s["segments"][1]["mean_depart_delay_s_nonev"] == pytest.approx(1.0)
     assert s["departed"] == 3
+
+
+def _three_segments(end_s: float, ended: bool) -> dict:
+    """A car crossing the line at 4 s and one at 12 s, in a profile of three 10 s
+    segments, recorded up to `end_s`; `ended`: the run's end was recorded."""
+    m = Metrics()
+    m("/run/setup", rec.RunSetup(
+        run_name="t", controller="fixed", seed=1, step_ns=NS_PER_S, segments_s=(10.0,) * 3,
+        segments_pcu_per_lane_h=(400.0,) * 3, zone_radius_m=200.0, inbound_lanes=1,
+        pcu_by_type={"car": 1.0}), 0)
+    m("/sim/departed", rec.Departed(vehicles=[factories.spawn("a"), factories.spawn("b")],
+                                    depart_delay_s=[0.0, 0.0]), NS_PER_S)
+    for k in range(1, int(end_s) + 1):
+        dists = [50.0 if k < 4 else -1.0, 50.0 if k < 12 else -1.0]
+        m("/sim/ground_truth", rec.GroundTruth(
+            k=k, ids=["a", "b"], x_m=[0.0] * 2, y_m=[0.0] * 2, speed_mps=[10.0] * 2,
+            accel_mps2=[0.0] * 2, heading_deg=[0.0] * 2, lane_id=["N_in_0"] * 2,
+            lane_pos_m=[0.0] * 2, dist_to_stop_m=dists), k * NS_PER_S)
+    if ended:
+        m("/run/progress", rec.Progress(segment=-1, wall_s=1.0), int(end_s) * NS_PER_S)
+    return m.summary()
+
+
+def test_a_log_that_stops_early_gives_figures_over_the_time_it_covers() -> None:
+    s = _three_segments(15.0, ended=False)
+    assert s["complete"] is False
+    first, second, third = s["segments"]
+    assert first["throughput_pcu_ln_h"] == pytest.approx(360.0)  # 1 pcu in 10 s
+    assert second["throughput_pcu_ln_h"] == pytest.approx(720.0)  # 1 pcu in the 5 s seen
+    assert second["sim_time_s"] == pytest.approx(5.0)
+    assert all(v is None for k, v in third.items() if k not in ("segment", "pcu_per_lane_h"))
+    assert s["throughput_pcu_ln_h"] == pytest.approx(480.0)  # 2 pcu in 15 s, not in 30
+
+
+def test_a_run_that_ended_counts_its_whole_profile() -> None:
+    s = _three_segments(30.0, ended=True)
+    assert s["complete"] is True
+    assert s["throughput_pcu_ln_h"] == pytest.approx(240.0)  # 2 pcu in 30 s
+    assert s["segments"][2]["throughput_pcu_ln_h"] == 0.0  # reached, and nobody crossed

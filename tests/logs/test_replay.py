@@ -38,8 +38,10 @@ def test_replay_json_equals_summary_json(capsys: pytest.CaptureFixture[str],
                                          run_dir: Path) -> None:
     code, out, err = replay(capsys, str(run_dir / "run.mcap"), "--json")
     assert code == 0, err
+    assert err == ""  # a whole log: no warning
     summary = json.loads((run_dir / "summary.json").read_text())
     assert json.loads(out) == summary  # wall fields too: they are recorded
+    assert summary["complete"] is True
     assert summary["wall_s"] is not None
     assert all(seg["wall_s"] is not None for seg in summary["segments"])
 
@@ -135,3 +137,20 @@ def test_a_broken_pipe_that_is_not_the_output_is_not_hidden(
     monkeypatch.setattr(sim.cli, "_cmd_replay", broken)
     with pytest.raises(BrokenPipeError, match="a worker's pipe"):
         main(["replay", "metrics", "x.mcap"])
+
+
+def test_replay_of_an_interrupted_run_warns(capsys: pytest.CaptureFixture[str],
+                                            tmp_path: Path) -> None:
+    """A run stopped by Ctrl-C closes its file properly, but never records its end."""
+    path = tmp_path / "run.mcap"
+    recorder = Recorder(path)
+    recorder.write("/run/setup", rec.RunSetup(
+        run_name="t", controller="fixed", seed=1, step_ns=100_000_000, segments_s=(10.0,),
+        segments_pcu_per_lane_h=(400.0,), zone_radius_m=200.0, inbound_lanes=8,
+        pcu_by_type={"car": 1.0}), 0)
+    recorder.write("/run/progress", rec.Progress(segment=0, wall_s=1.0), 10 * 10**9)
+    recorder.finish()
+    for command in ("metrics", "evs"):
+        assert main(["replay", command, str(path)]) == 0
+        err = capsys.readouterr().err
+        assert "did not end (it was interrupted, or its process died)" in err, command
