@@ -375,6 +375,13 @@ def _cmd_report(args: argparse.Namespace) -> int:
     except ReportError as exc:
         print(f"vtl: error: {exc}", file=sys.stderr)
         return 2
+    if report.queue is not None:
+        for name in report.queue.missing:
+            print(f"warning: {name} has no run.mcap: it is not in the queue over time",
+                  file=sys.stderr)
+        for name in report.queue.cut_off:
+            print(f"warning: the run.mcap of {name} is cut off: the queue over time has it up "
+                  "to there", file=sys.stderr)
     print(f"wrote {report.markdown} and {len(report.figures)} figures: "
           + ", ".join(p.name for p in report.figures))
     return 0

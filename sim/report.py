@@ -13,7 +13,7 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -233,6 +233,7 @@ class QueueSeries:
     queue_veh: np.ndarray
     segments_s: tuple[float, ...]
     segments_pcu_per_lane_h: tuple[float, ...]
+    cut_off: bool = False  # the file ends early (its writer died): the series up to there
 
 
 def queue_series(mcap_path: Path) -> QueueSeries:
@@ -243,6 +244,7 @@ def queue_series(mcap_path: Path) -> QueueSeries:
     setup: _Setup | None = None
     t_s: list[float] = []
     queue: list[int] = []
+    cut_off = False
     try:
         with mcap_path.open("rb") as stream:
             for record in StreamReader(stream).records:
@@ -259,20 +261,29 @@ def queue_series(mcap_path: Path) -> QueueSeries:
                         t_s.append(record.log_time / NS_PER_S)
                         queue.append(sum(1 for d in dist if 0 <= d <= zone))
     except (McapError, EOFError, ValueError, OSError):
-        pass  # a cut-off file: the series up to the cut
+        cut_off = True  # the series up to the cut
     if setup is None:
         raise ReportError(f"{mcap_path} holds no /run/setup record: not a vtl run log")
     return QueueSeries(np.array(t_s), np.array(queue, dtype=float), tuple(setup.segments_s),
-                       tuple(setup.segments_pcu_per_lane_h))
+                       tuple(setup.segments_pcu_per_lane_h), cut_off)
 
 
-def plot_queue_over_time(sweep_dir: Path, table: pd.DataFrame, path: Path) -> int:
+@dataclass
+class QueueFigure:
+    """What the queue-over-time figure drew from, and which runs' logs it could not use."""
+
+    drawn: int = 0
+    missing: list[str] = field(default_factory=list)  # runs without a run.mcap
+    cut_off: list[str] = field(default_factory=list)  # runs whose run.mcap ends early
+
+
+def plot_queue_over_time(sweep_dir: Path, table: pd.DataFrame, path: Path) -> QueueFigure:
     """Queue against time per series (mean over seeds, 95 % band); the runs it drew."""
     plt = _pyplot()
     series = series_columns(table)
     runs = table.drop_duplicates("run_name")
     figure, ax = plt.subplots(figsize=(8.0, 4.0))
-    drawn = 0
+    done = QueueFigure()
     ramps: set[tuple[tuple[float, ...], tuple[float, ...]]] = set()  # the runs' segments
     boundaries: QueueSeries | None = None
     for key, group in runs.groupby(series, dropna=False, sort=True):
@@ -280,8 +291,12 @@ def plot_queue_over_time(sweep_dir: Path, table: pd.DataFrame, path: Path) -> in
         frames = []
         for name in group["run_name"]:
             mcap = sweep_dir / name / MCAP_FILE
-            if mcap.is_file():
+            if not mcap.is_file():
+                done.missing.append(name)
+            else:
                 qs = queue_series(mcap)
+                if qs.cut_off:
+                    done.cut_off.append(name)
                 boundaries = boundaries or qs
                 ramps.add((qs.segments_s, qs.segments_pcu_per_lane_h))
                 frames.append(pd.Series(qs.queue_veh, index=qs.t_s, name=name))
@@ -296,7 +311,7 @@ def plot_queue_over_time(sweep_dir: Path, table: pd.DataFrame, path: Path) -> in
         ax.fill_between(seeds.index, np.maximum(mean - np.nan_to_num(half), 0.0),
                         mean + np.nan_to_num(half),  # a queue is never negative
                         color=line.get_color(), alpha=0.2, linewidth=0)
-        drawn += len(frames)
+        done.drawn += len(frames)
     # Runs of other volumes (a sweep over them): their segments, but no one volume each.
     one_volume = len({volumes for _, volumes in ramps}) <= 1
     if len({durations for durations, _ in ramps}) > 1:
@@ -305,7 +320,7 @@ def plot_queue_over_time(sweep_dir: Path, table: pd.DataFrame, path: Path) -> in
         ax.set_xlabel("simulated time (s); volume of each segment (pcu/lane/h) on top")
     else:
         ax.set_xlabel("simulated time (s); the runs' segment volumes differ (see the legend)")
-    if drawn:
+    if done.drawn:
         _legend(ax)
     if boundaries is not None:
         start = 0.0
@@ -323,7 +338,7 @@ def plot_queue_over_time(sweep_dir: Path, table: pd.DataFrame, path: Path) -> in
     figure.tight_layout()
     figure.savefig(path, dpi=120, bbox_inches="tight")
     plt.close(figure)
-    return drawn
+    return done
 
 
 # -- the markdown report -----------------------------------------------------------
@@ -358,6 +373,7 @@ class Report:
     figures: tuple[Path, ...]
     markdown: Path
     table: pd.DataFrame  # the aggregated table the report shows
+    queue: QueueFigure | None = None  # None: drawn without the logs (--no-timeseries)
 
 
 def make_report(sweep_dir: Path, out_dir: Path | None = None, timeseries: bool = True) -> Report:
@@ -372,9 +388,9 @@ def make_report(sweep_dir: Path, out_dir: Path | None = None, timeseries: bool =
         if f"{fig.column}_mean" in agg.columns:
             plot_metric(agg, series, fig, out_dir / fig.file)
             figures.append(out_dir / fig.file)
-    drawn = 0
+    queue = None
     if timeseries:
-        drawn = plot_queue_over_time(sweep_dir, table, out_dir / QUEUE_FIGURE)
+        queue = plot_queue_over_time(sweep_dir, table, out_dir / QUEUE_FIGURE)
         figures.append(out_dir / QUEUE_FIGURE)
     agg.to_csv(out_dir / TABLE_FILE, index=False)
     runs = table["run_name"].nunique()
@@ -388,15 +404,21 @@ def make_report(sweep_dir: Path, out_dir: Path | None = None, timeseries: bool =
         "value; a run's segments of equal volume are averaged first. Definitions: "
         "docs/metrics.md. Every controller gets the same "
         "demand for a seed: where fewer vehicles entered, the others were held outside the "
-        "network, and their wait is not in the waiting times.",
+        "network, and their wait is not in the waiting times (the delay before entering "
+        "counts the time outside of those that got in).",
         "",
         markdown_table(agg, series),
         "",
     ]
-    if timeseries:
+    if queue is not None:
         text += [f"The queue over time is recomputed from the ground truth in the run.mcap "
-                 f"of {drawn} runs.", ""]
+                 f"of {queue.drawn} runs.", ""]
+        if queue.missing:
+            text += [f"Not in it, without a run.mcap: {', '.join(queue.missing)}.", ""]
+        if queue.cut_off:
+            text += [f"In it up to where their run.mcap ends (cut off): "
+                     f"{', '.join(queue.cut_off)}.", ""]
     text += [f"![{p.stem}]({p.name})" for p in figures] + [""]
     markdown = out_dir / REPORT_FILE
     markdown.write_text("\n".join(text))
-    return Report(out_dir, tuple(figures), markdown, agg)
+    return Report(out_dir, tuple(figures), markdown, agg, queue)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 from pathlib import Path
 
 import pandas as pd
@@ -153,6 +154,23 @@ def test_report_makes_its_figures_and_its_table_matches_the_results(
         per_seed = mine.groupby("seed").departed.mean()  # vehicles that got in
         mean = row["Vehicles entered (per segment)"].split(" ± ")[0]
         assert float(mean) == pytest.approx(per_seed.mean(), abs=0.006) and float(mean) > 0
+
+
+@pytest.mark.slow
+def test_report_names_the_runs_whose_logs_it_could_not_use(
+        mini: SweepResult, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    sweep = tmp_path / "copy"
+    shutil.copytree(mini.out_dir, sweep, ignore=shutil.ignore_patterns("report*"))
+    gone, cut = (o.run.name for o in mini.outcomes[:2])
+    (sweep / gone / "run.mcap").unlink()
+    data = (sweep / cut / "run.mcap").read_bytes()
+    (sweep / cut / "run.mcap").write_bytes(data[: len(data) // 2])
+    assert main(["report", str(sweep)]) == 0
+    err = capsys.readouterr().err
+    assert f"warning: {gone} has no run.mcap" in err
+    assert f"warning: the run.mcap of {cut} is cut off" in err
+    text = (sweep / "report" / REPORT_FILE).read_text()
+    assert "of 3 runs" in text and gone in text and cut in text
 
 
 @pytest.mark.slow
