@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import collections
 import json
 import logging
 import os
@@ -42,18 +43,28 @@ output: runs/<name>/run.mcap, summary.json, the SUMO network (*.net.xml) and rou
 class _Progress:
     """One line of progress on stderr, rewritten in place on a terminal."""
 
+    _PACE_WINDOW_S = 10.0  # the time left is estimated from the pace of the last 10 s
+
     def __init__(self) -> None:
         self.tty = sys.stderr.isatty()
         self._last_line_wall = -1e9
+        self._recent: collections.deque[tuple[float, float]] = collections.deque()
 
     def __call__(self, p: object) -> None:
         from sim.run import ProgressInfo
 
         assert isinstance(p, ProgressInfo)
         rtf = p.t_s / p.wall_s if p.wall_s > 0 else 0.0
-        left_s = (p.end_s - p.t_s) / rtf if rtf > 0 else 0.0
+        # The pace falls as the network fills: the recent one says more than the mean.
+        self._recent.append((p.wall_s, p.t_s))
+        while self._recent[0][0] < p.wall_s - self._PACE_WINDOW_S:
+            self._recent.popleft()
+        wall0, t0 = self._recent[0]
+        pace = (p.t_s - t0) / (p.wall_s - wall0) if p.wall_s > wall0 else rtf
+        left_s = (p.end_s - p.t_s) / pace if pace > 0 else 0.0
+        # Less if the network empties before the drain's end.
         line = (f"t = {p.t_s:7.1f} / {p.end_s:.0f} s sim  {p.vehicles:4d} vehicles  "
-                f"{rtf:5.1f}x real time  ~{left_s:4.0f} s left at most")
+                f"{rtf:5.1f}x real time  ~{left_s:4.0f} s left at this pace")
         if self.tty:
             print("\r" + line, end="", file=sys.stderr, flush=True)
         elif p.wall_s - self._last_line_wall >= 10:

@@ -123,3 +123,20 @@ def test_net_without_junction_is_an_error(capsys: pytest.CaptureFixture[str],
     net.write_text("<net/>\n")
     line = error_of(capsys, ["run", "--net", str(net), "-q", "--out", str(tmp_path)])
     assert "--junction" in line
+
+
+def test_progress_estimates_the_time_left_from_the_recent_pace(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    from sim.cli import _Progress
+    from sim.run import ProgressInfo
+
+    progress = _Progress()
+    progress.tty = False  # a line every 10 s of wall time
+    # 40x real time for the first 20 s of wall, then 10x as the network fills.
+    for wall in range(0, 31):
+        t = 40.0 * min(wall, 20) + 10.0 * max(0, wall - 20)
+        progress(ProgressInfo(t_s=t, end_s=1200.0, vehicles=100, wall_s=float(wall)))
+    last = capsys.readouterr().err.strip().splitlines()[-1]
+    # At 30 s: 900 s simulated, 300 s to go at the last 10 s' pace of 10x: 30 s, not the
+    # 10 s that the mean pace (30x) would say.
+    assert "~  30 s left at this pace" in last, last
