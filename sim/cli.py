@@ -286,10 +286,30 @@ def _overrides(args: argparse.Namespace) -> list[str]:
     return sets
 
 
+class OutDirError(Exception):
+    """An output directory that cannot be made or written to."""
+
+
+def writable_dir(path: Path) -> Path:
+    """`path` as a directory the outputs can go to (made if need be), or a one-line error
+    that says what to give instead."""
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        raise OutDirError(f"--out {path} is a file, not a directory: give a directory") from None
+    except OSError as exc:
+        raise OutDirError(f"--out {path} cannot be made ({exc.strerror}): give a directory "
+                          "you can write to") from None
+    if not os.access(path, os.W_OK | os.X_OK):
+        raise OutDirError(f"--out {path} is not writable: give a directory you can write to")
+    return path
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     from sim.run import run
 
     cfg = resolve_config(args.config, _overrides(args))
+    writable_dir(args.out)
     progress = None if args.quiet else _Progress()
     try:
         result = run(cfg, args.out, progress)
@@ -361,6 +381,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
             done = finished_summary(out, run) is not None
             print(f"{'done' if done else 'todo'}  {run.name}")
         return 0
+    writable_dir(out)
     display = None if args.quiet else ProgressDisplay(spec.name)
     try:
         result = run_sweep(spec, out, args.workers, display, backend=args.backend,
@@ -381,6 +402,8 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 def _cmd_report(args: argparse.Namespace) -> int:
     from sim.report import ReportError, make_report
 
+    if args.out is not None:
+        writable_dir(args.out)
     try:
         report = make_report(args.dir, args.out, timeseries=not args.no_timeseries)
     except ReportError as exc:
@@ -418,7 +441,7 @@ def _dispatch(args: argparse.Namespace) -> int:
             print(json.dumps(cfg.to_dict(), indent=2))
             return 0
         return _cmd_replay(args)
-    except (ConfigError, ScenarioError, SumoError, LogError, HostFailure) as exc:
+    except (ConfigError, ScenarioError, SumoError, LogError, HostFailure, OutDirError) as exc:
         print(f"vtl: error: {exc}", file=sys.stderr)
         return 2
     except RuntimeError as exc:  # RunAborted and friends: the message names what failed

@@ -140,3 +140,19 @@ def test_progress_estimates_the_time_left_from_the_recent_pace(
     # At 30 s: 900 s simulated, 300 s to go at the last 10 s' pace of 10x: 30 s, not the
     # 10 s that the mean pace (30x) would say.
     assert "~  30 s left at this pace" in last, last
+
+
+@pytest.mark.parametrize("command", ["run", "sweep", "report"])
+def test_an_output_directory_that_cannot_be_used_is_one_line(
+        capsys: pytest.CaptureFixture[str], tmp_path: Path, command: str) -> None:
+    a_file = tmp_path / "afile"
+    a_file.write_text("")
+    sweep = tmp_path / "s.toml"
+    sweep.write_text('name = "s"\n[base]\nprofile = "smoke"\n[grid]\nseed = [1]\n')
+    first = {"run": ["run", "--profile", "smoke", "-q"], "sweep": ["sweep", str(sweep), "-q"],
+             "report": ["report", str(tmp_path)]}[command]
+    line = error_of(capsys, [*first, "--out", str(a_file)])
+    assert line == f"vtl: error: --out {a_file} is a file, not a directory: give a directory"
+    line = error_of(capsys, [*first, "--out", str(a_file / "under")])
+    assert line.startswith(f"vtl: error: --out {a_file / 'under'} cannot be made (")
+    assert not list(tmp_path.glob("runs*"))  # nothing was run
