@@ -41,6 +41,9 @@ class NetworkConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
     def __post_init__(self) -> None:
         if self.routes_file and not self.net_file:
             raise ValueError("routes_file needs net_file as well (give --net with --routes)")
+        if self.junction_id and not self.net_file:
+            raise ValueError("junction_id is for the junction of a user's network: give --net "
+                             "FILE with --junction (the built-in one needs neither)")
         if self.net_file and not self.junction_id:
             raise ValueError("junction_id is needed with a user's network (give --junction ID)")
 
@@ -215,15 +218,32 @@ _FIELD_FIRST = re.compile(r"^[A-Za-z_][\w.]* (must|needs|is) ")
 _AT = re.compile(r"^(?P<msg>.*) - at `\$(?P<path>[^`]*)`$")
 
 
-def _one_line(exc: msgspec.ValidationError) -> str:
+def _named_keys(path: str, data: dict[str, Any], field: str) -> str:
+    """msgspec says `[...]` for a table's key ('channel.frames.<key>'); the key the user
+    gave there whose entry holds `field`, when there is just one ('channel.frames.EvRequest')."""
+    parts: list[str] = []
+    node: Any = data
+    for part in path.replace("[...]", ".\0").split("."):
+        if not isinstance(node, dict):
+            node = None
+        if part == "\0":  # a table's key
+            keys = [k for k, v in (node or {}).items() if isinstance(v, dict) and field in v]
+            part = keys[0] if len(keys) == 1 else "<key>"
+        parts.append(part)
+        node = node.get(part) if isinstance(node, dict) else None
+    return ".".join(parts)
+
+
+def _one_line(exc: msgspec.ValidationError, data: dict[str, Any] | None = None) -> str:
     """'loss must be ... - at `$.channel`' -> 'channel: loss must be ...'."""
     text = str(exc)
     match = _AT.match(text)
     if not match:
         unknown = _UNKNOWN.match(text)
         return f"unknown config key {unknown['field']!r}" if unknown else text
-    path = match["path"].lstrip(".").replace("[...]", ".<key>")
     unknown = _UNKNOWN.match(match["msg"])
+    field = unknown["field"] if unknown else match["msg"].split(" ", 1)[0]
+    path = _named_keys(match["path"].lstrip("."), data or {}, field)
     if unknown:
         key = f"{path}.{unknown['field']}" if path else unknown["field"]
         return f"unknown config key {key!r}"
@@ -297,7 +317,7 @@ def build_config(data: dict[str, Any]) -> RunConfig:
     try:
         return msgspec.convert(apply_fleet(data), RunConfig)
     except msgspec.ValidationError as exc:
-        raise ConfigError(_one_line(exc)) from None
+        raise ConfigError(_one_line(exc, data)) from None
 
 
 def resolve_config(
