@@ -154,3 +154,12 @@ def test_replay_of_an_interrupted_run_warns(capsys: pytest.CaptureFixture[str],
         assert main(["replay", command, str(path)]) == 0
         err = capsys.readouterr().err
         assert "did not end (it was interrupted, or its process died)" in err, command
+
+
+def test_replay_of_a_directory_names_a_log_in_it(capsys: pytest.CaptureFixture[str],
+                                                 tmp_path: Path) -> None:
+    (tmp_path / "some-run").mkdir()
+    (tmp_path / "some-run" / "run.mcap").write_bytes(b"")
+    code, _, err = replay(capsys, str(tmp_path))
+    assert error_line(code, err) == (f"vtl: error: {tmp_path} is a directory: give a run's "
+                                     f"MCAP file, e.g. {tmp_path / 'some-run' / 'run.mcap'}")
