@@ -1,4 +1,4 @@
-"""The agent host: runs many agents and answers the clock (DESIGN.md §4).
+"""The agent host: runs many agents and answers the clock (docs/design.md §4).
 
 On tick k it removes the agents whose vehicles arrived, creates agents for the
 vehicles that departed, hands each agent its inbox and its own ground truth,

@@ -1,4 +1,4 @@
-"""The lock-step clock protocol over Zenoh (DESIGN.md §4).
+"""The lock-step clock protocol over Zenoh (docs/design.md §4).
 
 Driver side, `ClockServer`: publishes step k's Tick to each host and waits,
 within a bounded wall-clock time, until every host has answered Done k.

@@ -1,6 +1,6 @@
 """V2X frame types (IEEE 802.11p / ETSI ITS-G5 style), the only things agents exchange.
 
-Every frame carries the header of DESIGN.md §5: sender id, station type, sequence
+Every frame carries the header of docs/design.md §5: sender id, station type, sequence
 number, send time and the sender's position. On the wire a frame is a JSON object
 whose `"type"` field names its class (`"Beacon"`, `"Reservation"`, ...); the JSON
 Schema of each type is `frame_schema(FrameType)`.

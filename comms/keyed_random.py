@@ -1,7 +1,7 @@
 """Counter-based random numbers: a value is a pure function of its key.
 
 A frame's fate must not depend on which process decides it or in which order
-frames are handled (DESIGN.md §6). So instead of drawing from a stream, every
+frames are handled (docs/design.md §6). So instead of drawing from a stream, every
 random number is a hash of (run seed, purpose, sender, sequence number,
 receiver), mixed with SplitMix64 and mapped to [0, 1).
 """

@@ -1,4 +1,4 @@
-"""Messages of the lock-step protocol (DESIGN.md §4), as they travel over Zenoh.
+"""Messages of the lock-step protocol (docs/design.md §4), as they travel over Zenoh.
 
 All are JSON. Per step k the driver sends each host one `Tick` on
 `vtl/<run>/clock/<host>`; the host answers with one `Done` on

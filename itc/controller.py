@@ -1,4 +1,4 @@
-"""The controller interface and the registry of controllers by name (DESIGN.md §7).
+"""The controller interface and the registry of controllers by name (docs/design.md §7).
 
 A controller is pure logic: each step it gets the ITC's view (what arrived over
 the channel) and decides frames to send and, for a physical light, the light

@@ -1,4 +1,4 @@
-"""What the ITC knows: only what reached it over the channel (DESIGN.md §3)."""
+"""What the ITC knows: only what reached it over the channel (docs/design.md §3)."""
 
 from __future__ import annotations
 

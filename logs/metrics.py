@@ -1,4 +1,4 @@
-"""Run metrics (DESIGN.md §9), computed from the recorded records alone.
+"""Run metrics (docs/design.md §9), computed from the recorded records alone.
 
 The same accumulator is fed live by the recorder during a run and by
 `logs.replay` from the MCAP file, so the summary of a run and the summary

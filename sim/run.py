@@ -1,6 +1,6 @@
 """One run: SUMO, the air, the hosts and the recorder wired together in lock-step.
 
-Per step k (DESIGN.md §4): SUMO advances and its truth is read in one batch;
+Per step k (docs/design.md §4): SUMO advances and its truth is read in one batch;
 each host gets its tick (departures, arrivals, its vehicles' own states and
 the frames due now); every host answers; the frames they sent enter the air,
 their commands are applied before step k+1; everything is recorded.

@@ -36,7 +36,7 @@ _LEG_DIRECTIONS: dict[str, tuple[int, int]] = {"N": (0, 1), "E": (1, 0), "S": (0
 _STRAIGHT = {"N": "S", "E": "W", "S": "N", "W": "E"}
 _LEFT = {"N": "E", "E": "S", "S": "W", "W": "N"}
 _RIGHT = {"N": "W", "E": "N", "S": "E", "W": "S"}
-# Junction types whose internal conflicts SUMO knows and checks (DESIGN.md section 7).
+# Junction types whose internal conflicts SUMO knows and checks (docs/design.md section 7).
 ACCEPTED_JUNCTION_TYPES: tuple[str, ...] = ("traffic_light", "priority")
 # The vehicle class whose lanes and connections make up the map; EVs use the same lanes.
 MAP_VCLASS = "passenger"
