@@ -126,6 +126,8 @@ def _add_run_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--profile", metavar="NAME",
                    help=f"traffic volume profile: {', '.join(sorted(PROFILES))} (default short: "
                         "400, 800, 1600, 800, 400 pcu/lane/h, 60 s each; paper: 600 s each; "
+                        "smoke: 10 s each, a check that a set-up works, too short for "
+                        "results; "
                         "other volumes: --set 'volumes_pcu_per_lane_h=[400, 800, 1000, 800, "
                         "400]')")
     p.add_argument("--seed", type=int, metavar="N", help="run seed: demand, SUMO, channel "

@@ -69,6 +69,10 @@ FIGURES = (
     MetricFigure("mean_depart_delay_s_ev", "enter_delay_ev.png",
                  "Mean delay before entering, EVs", "s"),
     MetricFigure("mean_queue_veh", "queue.png", "Mean queue length", "vehicles"),
+    # Of the queue, those standing (< 0.1 m/s): the queue above counts everyone in the zone
+    # not yet across the line, moving or not.
+    MetricFigure("mean_halting_veh", "halting.png", "Mean halting vehicles in the zone",
+                 "vehicles"),
     MetricFigure("throughput_pcu_ln_h", "throughput.png", "Throughput", "pcu/lane/h"),
 )
 # Table only: how many vehicles got into the network. Every controller gets the same
@@ -184,6 +188,13 @@ def _pyplot():  # type: ignore[no-untyped-def]
     return plt
 
 
+def figure_title(fig: MetricFigure, agg: pd.DataFrame) -> str:
+    """The title says what the bars are: no interval where no cell has two seeds."""
+    seeds = agg[f"{fig.column}_n"].max() if f"{fig.column}_n" in agg.columns else 0
+    return (f"{fig.title} (mean, 95 % CI over seeds)" if seeds >= 2
+            else f"{fig.title} (one seed: no interval)")
+
+
 def plot_metric(agg: pd.DataFrame, series: list[str], fig: MetricFigure, path: Path) -> None:
     plt = _pyplot()
     figure, ax = plt.subplots(figsize=(6.0, 4.0))
@@ -208,7 +219,7 @@ def plot_metric(agg: pd.DataFrame, series: list[str], fig: MetricFigure, path: P
         _legend(ax)
     ax.set_xlabel("traffic volume (pcu/lane/h)")
     ax.set_ylabel(f"{fig.title[:1].lower()}{fig.title[1:]} ({fig.unit})")  # keeps "EV"
-    ax.set_title(f"{fig.title} (mean, 95 % CI over seeds)")
+    ax.set_title(figure_title(fig, agg))
     ax.grid(True, alpha=0.3)
     figure.tight_layout()
     figure.savefig(path, dpi=120, bbox_inches="tight")
@@ -410,6 +421,10 @@ def make_report(sweep_dir: Path, out_dir: Path | None = None, timeseries: bool =
         markdown_table(agg, series),
         "",
     ]
+    if "profile" in table.columns and (table["profile"] == "smoke").any():
+        text += ["Runs of the `smoke` profile are here: its segments of 10 s are shorter "
+                 "than a car takes to drive a 300 m leg, so their figures check a set-up "
+                 "works, they are not results.", ""]
     if queue is not None:
         text += [f"The queue over time is recomputed from the ground truth in the run.mcap "
                  f"of {queue.drawn} runs.", ""]

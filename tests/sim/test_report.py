@@ -17,6 +17,7 @@ from sim.report import (
     REPORT_FILE,
     ReportError,
     aggregate,
+    figure_title,
     make_report,
     queue_series,
     series_columns,
@@ -46,6 +47,7 @@ def synthetic(controllers: tuple[str, ...] = ("fixed", "vtl-ev"), seeds: int = 3
                                  "mean_depart_delay_s_nonev": 0.5 * seed,
                                  "mean_depart_delay_s_ev": math.nan,
                                  "mean_queue_veh": float(seed + i),
+                                 "mean_halting_veh": float(seed),
                                  "throughput_pcu_ln_h": 100.0 + (c == "vtl-ev") * 50,
                                  "controller": c, "seed": seed, "profile": "smoke",
                                  "channel.loss": p})
@@ -192,3 +194,14 @@ def test_series_labels_say_config_values_briefly() -> None:
     assert series_label(("etlsa",), ["controller"]) == "etlsa"
     assert series_label(("fixed", "[]", 0.0), columns) == (
         "fixed, volumes_pcu_per_lane_h=[], channel.loss=0")
+
+
+def test_one_seed_has_no_interval_and_smoke_runs_are_said_not_to_be_results(
+        tmp_path: Path) -> None:
+    write_results(synthetic(seeds=1), tmp_path)
+    report = make_report(tmp_path, timeseries=False)
+    assert "they are not results" in report.markdown.read_text()
+    wait = FIGURES[0]
+    assert figure_title(wait, report.table) == f"{wait.title} (one seed: no interval)"
+    assert figure_title(wait, aggregate(synthetic(seeds=2))) == (
+        f"{wait.title} (mean, 95 % CI over seeds)")
