@@ -120,6 +120,15 @@ def _add_run_parser(sub: argparse._SubParsersAction) -> None:
                     "controller fixed, profile short, seed 1) and record it to MCAP.",
         epilog=RUN_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
     )
+    _add_config_options(p)
+    p.add_argument("--out", type=Path, default=Path("runs"), metavar="DIR",
+                   help="directory for run outputs (default runs/)")
+    p.add_argument("--json", action="store_true", help="print summary.json instead of a table")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress line")
+
+
+def _add_config_options(p: argparse.ArgumentParser) -> None:
+    """The options that shape a run's configuration (vtl run and vtl config)."""
     p.add_argument("--controller", metavar="NAME",
                    help=f"intersection controller: {', '.join(controller_names())} "
                         "(default fixed)")
@@ -140,8 +149,6 @@ def _add_run_parser(sub: argparse._SubParsersAction) -> None:
                    help="inproc: driver and agent hosts in one process, frames still over "
                         "Zenoh (default); procs: ITC and vehicle hosts as separate processes "
                         "connected over a unix socket of the run")
-    p.add_argument("--out", type=Path, default=Path("runs"), metavar="DIR",
-                   help="directory for run outputs (default runs/)")
     p.add_argument("--config", type=Path, metavar="FILE", help="TOML file of config values")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="sets",
                    help="set any config field by its dotted key (repeatable)")
@@ -153,8 +160,6 @@ def _add_run_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--routes", type=Path, metavar="FILE",
                    help="your own SUMO routes for --net (default: generated demand)")
     p.add_argument("--junction", metavar="ID", help="the controlled junction of --net")
-    p.add_argument("--json", action="store_true", help="print summary.json instead of a table")
-    p.add_argument("-q", "--quiet", action="store_true", help="no progress line")
 
 
 def _add_replay_parser(sub: argparse._SubParsersAction) -> None:
@@ -179,10 +184,10 @@ def _add_replay_parser(sub: argparse._SubParsersAction) -> None:
 def _add_config_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("config", help="print the resolved configuration with every key",
                        description="Print the resolved configuration (defaults, --config, "
-                                   "--set) as JSON: every key that --set accepts.")
-    p.add_argument("--config", type=Path, metavar="FILE", help="TOML file of config values")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="sets",
-                   help="set any config field by its dotted key (repeatable)")
+                                   "--set, then the short forms, as vtl run takes them) as "
+                                   "JSON: every key that --set accepts, and what a vtl run "
+                                   "with the same options would use.")
+    _add_config_options(p)
 
 
 SWEEP_EPILOG = """\
@@ -439,7 +444,7 @@ def _dispatch(args: argparse.Namespace) -> int:
         if args.command == "report":
             return _cmd_report(args)
         if args.command == "config":
-            cfg = resolve_config(args.config, args.sets)
+            cfg = resolve_config(args.config, _overrides(args))
             print(json.dumps(cfg.to_dict(), indent=2))
             return 0
         return _cmd_replay(args)

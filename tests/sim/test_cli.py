@@ -159,3 +159,12 @@ def test_an_output_directory_that_cannot_be_used_is_one_line(
     line = error_of(capsys, [*first, "--out", str(a_file / "under")])
     assert line.startswith(f"vtl: error: --out {a_file / 'under'} cannot be made (")
     assert not list(tmp_path.glob("runs*"))  # nothing was run
+
+
+def test_vtl_config_takes_the_short_forms_of_vtl_run(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["config", "--controller", "vtl-ev", "--seed", "3", "--loss", "0.2",
+                 "--set", "itc.zone_radius_m=150"]) == 0
+    cfg = json.loads(capsys.readouterr().out)
+    assert (cfg["controller"], cfg["seed"], cfg["channel"]["loss"]) == ("vtl-ev", 3, 0.2)
+    assert cfg["itc"]["zone_radius_m"] == 150
