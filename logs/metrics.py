@@ -249,7 +249,7 @@ class Metrics:
     @property
     def complete(self) -> bool:
         """Whether the run's end was recorded (not interrupted, nor its log cut off)."""
-        return -1 in self._wall_s
+        return r.RUN_ENDED in self._wall_s
 
     # -- the summary ------------------------------------------------------------
     def summary(self) -> dict:
@@ -272,7 +272,7 @@ class Metrics:
         out: dict[str, Any] = {"run_name": setup.run_name, "controller": setup.controller,
                                "seed": setup.seed, "complete": self.complete}
         out |= self._bucket_summary(self._run, self._t_ns / NS_PER_S, profile_s,
-                                    self._wall_s.get(-1))
+                                    self._wall_s.get(r.RUN_ENDED))
         # Throughput is over the profile's window: crossings in the drain do not count.
         in_window_pcu = sum(b.crossed_pcu for b in self._buckets)
         lane_hours = setup.inbound_lanes * min(profile_s, covered_s) / 3600.0

@@ -18,7 +18,7 @@ from mcap.records import Channel, Message, Metadata
 from mcap.stream_reader import StreamReader
 from mcap.writer import MCAP0_MAGIC
 
-from logs.records import TOPICS
+from logs.records import RUN_ENDED, TOPICS, Progress
 
 
 class LogError(Exception):
@@ -31,7 +31,7 @@ class RunLog:
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     summary: dict | None = None
     truncated: bool = False  # the file ended before its footer (the writer died)
-    ended: bool = False  # the run's end was recorded (set once the records were read)
+    ended: bool = False  # the run's normal end was read (not interrupted, aborted or cut off)
 
     @property
     def config(self) -> dict:
@@ -70,7 +70,10 @@ def _records(reader: StreamReader, path: Path, log: RunLog,
                 if topic == "/run/summary":
                     log.summary = json.loads(record.data)
                 elif topic in decoders:
-                    yield topic, decoders[topic].decode(record.data), record.log_time
+                    decoded = decoders[topic].decode(record.data)
+                    if isinstance(decoded, Progress) and decoded.segment == RUN_ENDED:
+                        log.ended = True
+                    yield topic, decoded, record.log_time
     except (McapError, EOFError, ValueError, struct.error) as exc:
         # struct.error: fewer bytes left than a header needs (the file is cut off in it).
         if not topics and ("magic" in str(exc).lower() or not _mcap_start(path)):

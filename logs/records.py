@@ -122,10 +122,14 @@ class AgentLogs(msgspec.Struct, frozen=True, kw_only=True):
     logs: list[AgentLog]
 
 
+RUN_ENDED = -1  # Progress.segment of the run's normal end: the whole profile was run
+RUN_ABORTED = -2  # ... of a run aborted on a failure (a dead or silent host)
+
+
 class Progress(msgspec.Struct, frozen=True, kw_only=True):
     """Wall-clock time spent so far, written when a segment (or the run) ends."""
 
-    segment: int  # -1 for the end of the run
+    segment: int  # RUN_ENDED at the run's normal end, RUN_ABORTED when it was aborted
     wall_s: float
 
 

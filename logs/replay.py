@@ -10,7 +10,6 @@ import msgspec
 from logs.ev_trips import EvTrip, EvTrips
 from logs.metrics import Metrics
 from logs.reader import LogError, RunLog, iter_records
-from logs.records import Progress
 
 
 def _fed(path: Path, sink: Callable[[str, msgspec.Struct, int], None]) -> RunLog:
@@ -18,8 +17,6 @@ def _fed(path: Path, sink: Callable[[str, msgspec.Struct, int], None]) -> RunLog
     log = RunLog(path)
     for topic, record, t_ns in iter_records(path, log):
         sink(topic, record, t_ns)
-        if isinstance(record, Progress) and record.segment == -1:
-            log.ended = True  # not interrupted: the run wrote its end
     return log
 
 

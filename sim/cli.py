@@ -344,8 +344,8 @@ def _cmd_replay(args: argparse.Namespace) -> int:
         print(f"warning: {args.file} is cut off (its writer died); the figures cover what is "
               "there", file=sys.stderr)
     elif not log.ended:
-        print(f"warning: the run in {args.file} did not end (it was interrupted, or its "
-              "process died); the figures cover what is there", file=sys.stderr)
+        print(f"warning: the run in {args.file} did not end (it was interrupted or aborted, "
+              "or its process died); the figures cover what is there", file=sys.stderr)
     print(text)
     return 0
 
@@ -435,19 +435,25 @@ def main(argv: list[str] | None = None) -> int:
         return _dispatch(args)
 
 
+def _command(args: argparse.Namespace) -> int:
+    if args.command == "run":
+        return _cmd_run(args)
+    if args.command == "sweep":
+        return _cmd_sweep(args)
+    if args.command == "report":
+        return _cmd_report(args)
+    if args.command == "config":
+        cfg = resolve_config(args.config, _overrides(args))
+        print(json.dumps(cfg.to_dict(), indent=2))
+        return 0
+    return _cmd_replay(args)
+
+
 def _dispatch(args: argparse.Namespace) -> int:
     try:
-        if args.command == "run":
-            return _cmd_run(args)
-        if args.command == "sweep":
-            return _cmd_sweep(args)
-        if args.command == "report":
-            return _cmd_report(args)
-        if args.command == "config":
-            cfg = resolve_config(args.config, _overrides(args))
-            print(json.dumps(cfg.to_dict(), indent=2))
-            return 0
-        return _cmd_replay(args)
+        code = _command(args)
+        sys.stdout.flush()  # a closed pipe shows here, not at exit where nothing catches it
+        return code
     except (ConfigError, ScenarioError, SumoError, LogError, HostFailure, OutDirError) as exc:
         print(f"vtl: error: {exc}", file=sys.stderr)
         return 2

@@ -180,8 +180,8 @@ class Run:
             wall_start = time.perf_counter()
             self._loop(driver, clock, recorder, files, wall_start)
         except HostFailure as exc:
-            recorder.write("/run/progress", rec.Progress(segment=-1, wall_s=self._wall(wall_start)),
-                           self.t_ns)
+            recorder.write("/run/progress", rec.Progress(segment=rec.RUN_ABORTED,
+                                                         wall_s=self._wall(wall_start)), self.t_ns)
             raise RunAborted(f"run aborted at t={self.t_ns / NS_PER_S:g} s: {exc}") from None
         finally:
             if clock is not None:
@@ -248,7 +248,7 @@ class Run:
             if finished or t_ns >= end_ns:
                 break
         wall = self._wall(wall_start)
-        recorder.write("/run/progress", rec.Progress(segment=-1, wall_s=wall), t_ns)
+        recorder.write("/run/progress", rec.Progress(segment=rec.RUN_ENDED, wall_s=wall), t_ns)
         summary = self.metrics.summary()
         recorder.write_summary(summary, t_ns)
         (self.out_dir / SUMMARY_FILE).write_text(json.dumps(summary, indent=2) + "\n")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -117,9 +118,10 @@ def test_an_mcap_without_run_setup_is_not_a_run_log(capsys: pytest.CaptureFixtur
 @pytest.mark.slow
 def test_output_into_a_closed_pipe_ends_quietly(run_dir: Path) -> None:
     """`vtl replay metrics F | head -1`: no traceback once the reader has gone."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}  # buffered, as usual
     proc = subprocess.Popen([sys.executable, "-m", "sim.cli", "replay", "metrics",
                              str(run_dir / "run.mcap")],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
     assert proc.stdout is not None and proc.stderr is not None
     proc.stdout.close()  # long before the child, still importing, writes anything
     err = proc.stderr.read().decode()
@@ -153,7 +155,7 @@ def test_replay_of_an_interrupted_run_warns(capsys: pytest.CaptureFixture[str],
     for command in ("metrics", "evs"):
         assert main(["replay", command, str(path)]) == 0
         err = capsys.readouterr().err
-        assert "did not end (it was interrupted, or its process died)" in err, command
+        assert "did not end (it was interrupted or aborted, or its process died)" in err, command
 
 
 def test_replay_of_a_directory_names_a_log_in_it(capsys: pytest.CaptureFixture[str],

@@ -21,6 +21,7 @@ from comms.keys import RunKeys
 from comms.session import open_session, run_socket_endpoint
 from logs import records as rec
 from logs.reader import RunLog, iter_records
+from logs.replay import metrics_from_log
 from sim.config import RunConfig, resolve_config
 from sim.run import ProgressInfo, Run, RunAborted, RunResult
 from tests.sim.conftest import SMOKE, CliRun, comparable
@@ -231,7 +232,13 @@ def test_the_log_of_an_aborted_run_reads_back(killed: tuple[Background, float]) 
     assert isinstance(truth[0], rec.GroundTruth)
     assert [r.k for r in truth] == list(range(1, len(truth) + 1))  # type: ignore[attr-defined]
     assert not log.truncated
+    assert not log.ended  # aborted, not ended: its figures cover only what it ran
     assert json.loads(log.metadata["config"]["json"])["layout"] == "procs"
+    summary, _ = metrics_from_log(mcap)
+    assert summary["complete"] is False
+    seen = [seg["sim_time_s"] for seg in summary["segments"] if seg["sim_time_s"] is not None]
+    assert sum(seen) == pytest.approx(summary["sim_time_s"])  # not the whole profile
+    assert len(seen) < len(summary["segments"])  # the rest was never reached: null
 
 
 def test_an_aborted_run_says_when_it_stopped(killed: tuple[Background, float]) -> None:
