@@ -54,12 +54,14 @@ class EvTrips:
             self._step_s = record.step_ns / NS_PER_S
         elif isinstance(record, r.Departed):
             delays = record.depart_delay_s
+            if delays and len(delays) != len(record.vehicles):
+                raise ValueError(f"departures at {t_ns / NS_PER_S:g} s: {len(delays)} depart "
+                                 f"delays for {len(record.vehicles)} vehicles")
             for i, spawn in enumerate(record.vehicles):
                 if spawn.station_type == "ev":
                     self._trips[spawn.vehicle_id] = EvTrip(
                         spawn.vehicle_id, t_ns / NS_PER_S,
-                        depart_delay_s=delays[i] if len(delays) == len(record.vehicles)
-                        else None)
+                        depart_delay_s=delays[i] if delays else None)
         elif isinstance(record, r.GroundTruth) and self._trips:
             self._on_truth(record, t_ns)
 

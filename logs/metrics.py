@@ -150,8 +150,10 @@ class Metrics:
         for i, spawn in enumerate(rec.vehicles):
             pcu = self.setup.pcu_by_type.get(spawn.type_id, 1.0)
             # A vehicle belongs to the segment of its departure time, the demand it is part
-            # of, even when it could enter only later (older logs: when it entered).
-            due_ns = t_ns - round(delays[i] * NS_PER_S) if delays else t_ns
+            # of, even when it could enter only later (older logs: when it entered). It was
+            # inserted in the step that ends at t_ns, at that step's start.
+            due_ns = (t_ns - self.setup.step_ns - round(delays[i] * NS_PER_S) if delays
+                      else t_ns)
             seg = self._segment_of(due_ns)
             self._vehicles[spawn.vehicle_id] = _Vehicle(
                 -1 if seg is None else seg, spawn.station_type == "ev", pcu,
@@ -286,10 +288,11 @@ class Metrics:
             previous_wall = wall if wall is not None else previous_wall
             duration_s = setup.segments_s[i]
             seen_s = min(duration_s, max(0.0, covered_s - start_s))
+            reached = covered_s >= start_s  # its first step is at its start
             start_s += duration_s
             seg = {"segment": i, "pcu_per_lane_h": setup.segments_pcu_per_lane_h[i]}
             part = self._bucket_summary(bucket, seen_s, seen_s, seg_wall)
-            if seen_s == 0:  # never reached: nothing is known of it, not zero
+            if not reached:  # nothing is known of it, not zero
                 part = dict.fromkeys(part)
             seg |= part
             segments.append(seg)

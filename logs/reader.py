@@ -47,7 +47,7 @@ def iter_records(path: Path, log: RunLog | None = None,
     decoders = {topic: msgspec.json.Decoder(t) for topic, t in TOPICS.items()}
     topics: dict[int, str] = {}
     if path.is_dir():
-        inside = sorted(path.glob("*/run.mcap")) or sorted(path.glob("run.mcap"))
+        inside = sorted(path.glob("run.mcap")) or sorted(path.glob("*/run.mcap"))
         hint = f", e.g. {inside[0]}" if inside else ""
         raise LogError(f"{path} is a directory: give a run's MCAP file{hint}")
     if not path.is_file():

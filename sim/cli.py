@@ -108,7 +108,7 @@ def summary_table(summary: dict) -> str:
             f"{summary['sim_time_s']:.1f} s simulated in {_fmt(summary.get('wall_s'))} s "
             f"(rtf {_fmt(summary.get('rtf'))}), {summary['unfinished']} vehicles unfinished")
     outside = summary.get("waiting_to_enter_at_end")
-    if outside:  # counted in no mean: they never got in
+    if outside and summary.get("complete", True):  # counted in no mean: they never got in
         head += f", {outside} never entered (their entry lane stayed full)"
     return "\n".join([head, *lines])
 
@@ -421,8 +421,8 @@ def _cmd_report(args: argparse.Namespace) -> int:
             print(f"warning: {name} has no run.mcap: it is not in the queue over time",
                   file=sys.stderr)
         for name in report.queue.cut_off:
-            print(f"warning: the run.mcap of {name} is cut off: the queue over time has it up "
-                  "to there", file=sys.stderr)
+            print(f"warning: the run.mcap of {name} is cut off (or unreadable past some "
+                  "point): the queue over time has it up to there", file=sys.stderr)
     print(f"wrote {report.markdown} and {len(report.figures)} figures: "
           + ", ".join(p.name for p in report.figures))
     return 0

@@ -223,11 +223,13 @@ def _named_keys(path: str, data: dict[str, Any], field: str) -> str:
     gave there whose entry holds `field`, when there is just one ('channel.frames.EvRequest')."""
     parts: list[str] = []
     node: Any = data
-    for part in path.replace("[...]", ".\0").split("."):
+    path_parts = path.replace("[...]", ".\0").split(".")
+    for i, part in enumerate(path_parts):
         if not isinstance(node, dict):
             node = None
-        if part == "\0":  # a table's key
-            keys = [k for k, v in (node or {}).items() if isinstance(v, dict) and field in v]
+        if part == "\0":  # a table's key: the entry that holds the field named next
+            held = path_parts[i + 1] if i + 1 < len(path_parts) else field
+            keys = [k for k, v in (node or {}).items() if isinstance(v, dict) and held in v]
             part = keys[0] if len(keys) == 1 else "<key>"
         parts.append(part)
         node = node.get(part) if isinstance(node, dict) else None

@@ -423,15 +423,16 @@ def make_report(sweep_dir: Path, out_dir: Path | None = None, timeseries: bool =
     ]
     if "profile" in table.columns and (table["profile"] == "smoke").any():
         text += ["Runs of the `smoke` profile are here: its segments of 10 s are shorter "
-                 "than a car takes to drive a 300 m leg, so their figures check a set-up "
-                 "works, they are not results.", ""]
+                 "than a car takes to drive up to the junction, so their figures check a "
+                 "set-up works, they are not results.", ""]
     if queue is not None:
         text += [f"The queue over time is recomputed from the ground truth in the run.mcap "
                  f"of {queue.drawn} runs.", ""]
         if queue.missing:
             text += [f"Not in it, without a run.mcap: {', '.join(queue.missing)}.", ""]
         if queue.cut_off:
-            text += [f"In it up to where their run.mcap ends (cut off): "
+            text += [f"In it up to where their run.mcap ends (cut off, or unreadable past "
+                     f"there): "
                      f"{', '.join(queue.cut_off)}.", ""]
     text += [f"![{p.stem}]({p.name})" for p in figures] + [""]
     markdown = out_dir / REPORT_FILE

@@ -88,3 +88,13 @@ def test_vtl_replay_evs_prints_each_ev(tmp_path: Path,
     (trip,) = json.loads(capsys.readouterr().out)
     assert trip["halts"] == 2 and trip["time_loss_by_place_s"]["zone"] == 0.6
     assert trip["depart_delay_s"] == 12.5 and table[1].split()[2] == "12.50"
+
+
+def test_a_depart_delay_column_of_the_wrong_length_is_an_error() -> None:
+    trips = EvTrips()
+    records = _records()
+    records[1] = ("/sim/departed", rec.Departed(vehicles=[factories.spawn("e1", station="ev")],
+                                                depart_delay_s=[1.0, 2.0]), STEP_NS)
+    with pytest.raises(ValueError, match="0.1 s: 2 depart delays for 1 vehicles"):
+        for topic, record, t in records:
+            trips(topic, record, t)

@@ -94,16 +94,19 @@ def test_a_vehicle_belongs_to_the_segment_of_its_departure_time_not_its_entry() 
         run_name="t", controller="fixed", seed=1, step_ns=STEP_NS, segments_s=(10.0, 10.0),
         segments_pcu_per_lane_h=(400.0, 800.0), zone_radius_m=200.0, inbound_lanes=8,
         pcu_by_type={"car": 1.0}), 0)
-    # Due at 7 s and at 11 s, both entering at 12 s; one due at 5 s entering in the drain.
+    # Due at 7 s and at 10 s, both inserted in the step from 12 s (recorded at its end,
+    # 12.1 s); one due at 5 s inserted in the drain; one due at 9.9 s, in its own time.
     m("/sim/departed", rec.Departed(vehicles=[factories.spawn("a"), factories.spawn("b")],
-                                    depart_delay_s=[5.0, 1.0]), 12 * NS_PER_S)
+                                    depart_delay_s=[5.0, 2.0]), 12 * NS_PER_S + STEP_NS)
     m("/sim/departed", rec.Departed(vehicles=[factories.spawn("c")], depart_delay_s=[20.0]),
-      25 * NS_PER_S)
+      25 * NS_PER_S + STEP_NS)
+    m("/sim/departed", rec.Departed(vehicles=[factories.spawn("d")], depart_delay_s=[0.0]),
+      10 * NS_PER_S)
     s = m.summary()
-    assert [seg["departed"] for seg in s["segments"]] == [2, 1]
-    assert s["segments"][0]["mean_depart_delay_s_nonev"] == pytest.approx(12.5)
-    assert s["segments"][1]["mean_depart_delay_s_nonev"] == pytest.approx(1.0)
-    assert s["departed"] == 3
+    assert [seg["departed"] for seg in s["segments"]] == [3, 1]
+    assert s["segments"][0]["mean_depart_delay_s_nonev"] == pytest.approx(25 / 3)
+    assert s["segments"][1]["mean_depart_delay_s_nonev"] == pytest.approx(2.0)
+    assert s["departed"] == 4
 
 
 def _three_segments(end_s: float, ended: bool) -> dict:
@@ -143,3 +146,10 @@ def test_a_run_that_ended_counts_its_whole_profile() -> None:
     assert s["complete"] is True
     assert s["throughput_pcu_ln_h"] == pytest.approx(240.0)  # 2 pcu in 30 s
     assert s["segments"][2]["throughput_pcu_ln_h"] == 0.0  # reached, and nobody crossed
+
+
+def test_a_log_that_stops_at_a_segments_first_step_has_that_segment() -> None:
+    s = _three_segments(20.0, ended=False)
+    third = s["segments"][2]
+    assert third["departed"] == 0 and third["mean_queue_veh"] == 0.0  # one sample, not null
+    assert third["throughput_pcu_ln_h"] is None  # over no time: unknown

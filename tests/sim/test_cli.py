@@ -30,6 +30,7 @@ def error_of(capsys: pytest.CaptureFixture[str], argv: list[str]) -> str:
     (["--set", "channel.frames.Nope.loss=1"], ["Nope"]),
     (["--set", "channel.frames.EvRequest.los=1"], ["'channel.frames.EvRequest.los'"]),
     (["--set", "channel.frames.EvRequest.loss=2"], ["channel.frames.EvRequest.loss must"]),
+    (["--set", 'channel.frames.EvRequest.loss="x"'], ["channel.frames.EvRequest.loss: Expected"]),
     (["--junction", "J1"], ["--net FILE with --junction"]),
     (["--net", "/missing.net.xml", "--junction", "C"], ["/missing.net.xml"]),
     (["--profile", "nope"], ["nope", "smoke"]),
@@ -168,3 +169,12 @@ def test_vtl_config_takes_the_short_forms_of_vtl_run(
     cfg = json.loads(capsys.readouterr().out)
     assert (cfg["controller"], cfg["seed"], cfg["channel"]["loss"]) == ("vtl-ev", 3, 0.2)
     assert cfg["itc"]["zone_radius_m"] == 150
+
+
+def test_the_run_table_says_how_many_never_entered_only_of_a_whole_run() -> None:
+    from sim.cli import summary_table
+
+    base = {"controller": "fixed", "seed": 1, "sim_time_s": 50.0, "wall_s": 1.0, "rtf": 50.0,
+            "unfinished": 3, "segments": [], "waiting_to_enter_at_end": 4}
+    assert "4 never entered" in summary_table({**base, "complete": True}).splitlines()[0]
+    assert "never entered" not in summary_table({**base, "complete": False})

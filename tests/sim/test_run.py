@@ -10,6 +10,7 @@ from collections.abc import Callable
 import pytest
 from mcap.reader import make_reader
 
+from logs.reader import iter_records
 from tests.sim.conftest import CliRun, comparable
 
 pytestmark = pytest.mark.slow
@@ -91,6 +92,17 @@ def test_every_vehicle_due_either_entered_or_is_counted_outside(
     assert s["mean_depart_delay_s_nonev"] > 0 and s["mean_waiting_to_enter_veh"] > 0
     for seg in s["segments"]:
         assert seg["mean_depart_delay_s_nonev"] >= 0 and seg["mean_waiting_to_enter_veh"] >= 0
+    # Each vehicle's departure time, from its record (the step it was inserted in, less
+    # its delay), is the one the routes file gave it: what the segments are counted by.
+    due = {v.get("id"): float(v.get("depart"))
+           for v in ET.parse(run.run_dir / "demand.rou.xml").getroot().iter("vehicle")}
+    delayed = 0
+    for topic, record, t_ns in iter_records(run.mcap):
+        if topic == "/sim/departed":
+            for spawn, delay in zip(record.vehicles, record.depart_delay_s, strict=True):
+                assert (t_ns - STEP_NS) / 1e9 - delay == pytest.approx(due[spawn.vehicle_id])
+                delayed += delay > 0
+    assert delayed > 0
 
 
 def test_other_volumes_drive_the_demand_and_the_segments(
