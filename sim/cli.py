@@ -416,6 +416,11 @@ def _cmd_report(args: argparse.Namespace) -> int:
     except ReportError as exc:
         print(f"vtl: error: {exc}", file=sys.stderr)
         return 2
+    if report.older:
+        print(f"warning: {len(report.older)} runs were made before the depart delay was "
+              "recorded and count vehicles by entry time (report.md names them): delete "
+              "their directories and run the sweep again to compare like with like",
+              file=sys.stderr)
     if report.queue is not None:
         for name in report.queue.missing:
             print(f"warning: {name} has no run.mcap: it is not in the queue over time",

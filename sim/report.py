@@ -79,7 +79,8 @@ FIGURES = (
 # demand for a seed, so fewer means vehicles held outside it, whose wait the waiting
 # times do not count (docs/metrics.md).
 ENTERED = MetricFigure("departed", "", "Vehicles entered", "per segment")
-COLUMNS = (*FIGURES, ENTERED)
+NEVER_ENTERED = MetricFigure("never_entered", "", "Never entered", "whole run")
+COLUMNS = (*FIGURES, ENTERED, NEVER_ENTERED)
 _LEGEND_INSIDE_CHARS = 30  # longer series labels go below the axes
 
 
@@ -385,6 +386,16 @@ class Report:
     markdown: Path
     table: pd.DataFrame  # the aggregated table the report shows
     queue: QueueFigure | None = None  # None: drawn without the logs (--no-timeseries)
+    older: tuple[str, ...] = ()  # runs made before the depart delay (report.older_runs)
+
+
+def older_runs(table: pd.DataFrame) -> list[str]:
+    """Runs whose results predate the depart delay (no value in any of their segments)."""
+    column = "mean_depart_delay_s_nonev"
+    if column not in table.columns:
+        return sorted(table["run_name"].unique())
+    known = table.groupby("run_name")[column].apply(lambda values: values.notna().any())
+    return sorted(name for name, has in known.items() if not has)
 
 
 def make_report(sweep_dir: Path, out_dir: Path | None = None, timeseries: bool = True) -> Report:
@@ -421,6 +432,13 @@ def make_report(sweep_dir: Path, out_dir: Path | None = None, timeseries: bool =
         markdown_table(agg, series),
         "",
     ]
+    older = older_runs(table)
+    if older:
+        text += [f"Made before the depart delay was recorded, so counting vehicles by when "
+                 f"they entered, not by their departure time, and with no depart delay: "
+                 f"{', '.join(older)}. Their segments are not comparable with the others'; "
+                 "to compare like with like, delete their directories and run the sweep "
+                 "again.", ""]
     if "profile" in table.columns and (table["profile"] == "smoke").any():
         text += ["Runs of the `smoke` profile are here: its segments of 10 s are shorter "
                  "than a car takes to drive up to the junction, so their figures check a "
@@ -437,4 +455,4 @@ def make_report(sweep_dir: Path, out_dir: Path | None = None, timeseries: bool =
     text += [f"![{p.stem}]({p.name})" for p in figures] + [""]
     markdown = out_dir / REPORT_FILE
     markdown.write_text("\n".join(text))
-    return Report(out_dir, tuple(figures), markdown, agg, queue)
+    return Report(out_dir, tuple(figures), markdown, agg, queue, tuple(older))

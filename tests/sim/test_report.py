@@ -205,3 +205,17 @@ def test_one_seed_has_no_interval_and_smoke_runs_are_said_not_to_be_results(
     assert figure_title(wait, report.table) == f"{wait.title} (one seed: no interval)"
     assert figure_title(wait, aggregate(synthetic(seeds=2))) == (
         f"{wait.title} (mean, 95 % CI over seeds)")
+
+
+def test_runs_made_before_the_depart_delay_are_named(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    table = synthetic(seeds=2)
+    old = table["run_name"].iloc[0]
+    table.loc[table["run_name"] == old, "mean_depart_delay_s_nonev"] = math.nan
+    write_results(table, tmp_path)
+    assert main(["report", str(tmp_path), "--no-timeseries"]) == 0
+    assert "1 runs were made before the depart delay was recorded" in capsys.readouterr().err
+    text = (tmp_path / "report" / REPORT_FILE).read_text()
+    assert f"and with no depart delay: {old}." in text
+    write_results(synthetic(seeds=2), tmp_path)  # all of today: nothing to say
+    assert make_report(tmp_path, timeseries=False).older == ()
