@@ -21,6 +21,11 @@ recomputed from its log are the same by construction. Definitions:
   `mean_waiting_to_enter_veh`: the vehicles due to depart that could not yet enter,
   sampled with the queue; `waiting_to_enter_at_end`: those still outside when the run
   ended, counted in no mean (both null in logs made before they were recorded).
+- total delay: of every vehicle due to depart in a segment, its time loss plus its
+  depart delay, and for one that never entered, the time it had waited when the run
+  ended (so a lower bound). The one delay figure that counts all of the demand; null
+  without the time loss, the depart delays or the run's end. `never_entered`: those
+  vehicles, per segment of their departure time and for the whole run.
 - queue: vehicles on the approaches within the control zone that have not
   crossed the stop line, sampled each simulated second; `mean_halting_veh`
   counts those of them at speed < 0.1 m/s.
@@ -54,6 +59,7 @@ SUMMARY_KEYS = (
     "sim_time_s", "departed", "arrived", "mean_wait_s_ev", "mean_wait_s_nonev",
     "mean_time_loss_s_ev", "mean_time_loss_s_nonev",
     "mean_depart_delay_s_ev", "mean_depart_delay_s_nonev", "mean_waiting_to_enter_veh",
+    "mean_total_delay_s_ev", "mean_total_delay_s_nonev", "never_entered",
     "mean_queue_veh", "mean_halting_veh", "throughput_pcu_ln_h", "collisions",
     "frames_sent", "frames_delivered", "frames_dropped", "wall_s", "rtf",
 )
@@ -71,6 +77,9 @@ class _Bucket:
     losses_nonev: list[float] = field(default_factory=list)
     delays_ev: list[float] = field(default_factory=list)
     delays_nonev: list[float] = field(default_factory=list)
+    totals_ev: list[float] = field(default_factory=list)
+    totals_nonev: list[float] = field(default_factory=list)
+    never_entered: int = 0
     queue_samples: list[int] = field(default_factory=list)
     entering_samples: list[int] = field(default_factory=list)
     halting_samples: list[int] = field(default_factory=list)
@@ -115,6 +124,7 @@ class Metrics:
         self._latency_sum_ns = 0
         self._has_time_loss = False  # logs made before it was recorded have none
         self._waiting_to_enter: int | None = None  # at the latest step (None: not recorded)
+        self._not_entered: r.NotEntered | None = None  # recorded at the run's end
 
     # -- the sink ---------------------------------------------------------------
     def __call__(self, topic: str, record: msgspec.Struct, t_ns: int) -> None:
@@ -245,8 +255,21 @@ class Metrics:
                 for bucket in self._targets(t_ns):
                     bucket.platoon_sizes.append(int(entry.data["size"]))
 
+    def _on_NotEntered(self, rec: r.NotEntered, t_ns: int) -> None:
+        self._not_entered = rec
+        for is_ev, waited_s in zip((t == "ev" for t in rec.station_type), rec.waited_s,
+                                   strict=True):
+            for bucket in self._targets(t_ns - round(waited_s * NS_PER_S)):  # when it was due
+                bucket.never_entered += 1
+                (bucket.totals_ev if is_ev else bucket.totals_nonev).append(waited_s)
+
     def _on_Progress(self, rec: r.Progress, t_ns: int) -> None:
         self._wall_s[rec.segment] = rec.wall_s
+
+    def _total_known(self) -> bool:
+        """The total delay needs the time loss, the depart delays and who never entered."""
+        return (self._has_time_loss and self._not_entered is not None
+                and any(v.depart_delay_s is not None for v in self._vehicles.values()))
 
     @property
     def complete(self) -> bool:
@@ -268,6 +291,9 @@ class Metrics:
                 if vehicle.depart_delay_s is not None:
                     (bucket.delays_ev if vehicle.is_ev else bucket.delays_nonev).append(
                         vehicle.depart_delay_s)
+                    if self._has_time_loss:
+                        (bucket.totals_ev if vehicle.is_ev else bucket.totals_nonev).append(
+                            vehicle.time_loss_s + vehicle.depart_delay_s)
         profile_s = sum(setup.segments_s)
         # The time the log covers: all of it for a run that ended, else up to its last step.
         covered_s = self._t_ns / NS_PER_S if not self.complete else float("inf")
@@ -324,6 +350,10 @@ class Metrics:
             "mean_time_loss_s_nonev": _mean(b.losses_nonev),
             "mean_depart_delay_s_ev": _mean(b.delays_ev),
             "mean_depart_delay_s_nonev": _mean(b.delays_nonev),
+            "mean_total_delay_s_ev": _mean(b.totals_ev) if self._total_known() else None,
+            "mean_total_delay_s_nonev": (_mean(b.totals_nonev) if self._total_known()
+                                         else None),
+            "never_entered": b.never_entered if self._not_entered is not None else None,
             "evs": len(b.waits_ev),
             "mean_queue_veh": _mean(b.queue_samples),
             "mean_halting_veh": _mean(b.halting_samples),

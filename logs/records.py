@@ -55,6 +55,15 @@ class Departed(msgspec.Struct, frozen=True, kw_only=True):
     depart_delay_s: list[float] = msgspec.field(default_factory=list)
 
 
+class NotEntered(msgspec.Struct, frozen=True, kw_only=True):
+    """At the run's end: the vehicles due to depart that never got into the network, with
+    how long each had waited for it (SUMO's departDelay so far) (columnar)."""
+
+    ids: list[str]
+    station_type: list[str]
+    waited_s: list[float]
+
+
 class Arrived(msgspec.Struct, frozen=True, kw_only=True):
     ids: list[str]
 
@@ -138,6 +147,7 @@ TOPICS: dict[str, type[msgspec.Struct]] = {
     "/sim/ground_truth": GroundTruth,
     "/sim/departed": Departed,
     "/sim/arrived": Arrived,
+    "/sim/not_entered": NotEntered,
     "/sim/collisions": Collisions,
     "/sim/light": LightState,
     "/v2x/tx": Transmitted,

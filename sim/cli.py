@@ -88,8 +88,10 @@ TABLE_KEYS = (
     ("pcu_per_lane_h", "pcu/ln/h"), ("departed", "departed"), ("arrived", "arrived"),
     ("mean_wait_s_ev", "wait EV s"), ("mean_wait_s_nonev", "wait non-EV s"),
     ("mean_time_loss_s_ev", "loss EV s"), ("mean_time_loss_s_nonev", "loss non-EV s"),
-    ("mean_depart_delay_s_ev", "enter delay EV s"),
-    ("mean_depart_delay_s_nonev", "enter delay non-EV s"),
+    # Time loss plus the wait to enter, of all the demand (docs/metrics.md: total delay).
+    ("mean_total_delay_s_ev", "delay all EV s"),
+    ("mean_total_delay_s_nonev", "delay all non-EV s"),
+    ("never_entered", "never in"),
     ("mean_queue_veh", "queue veh"), ("mean_waiting_to_enter_veh", "outside veh"),
     ("throughput_pcu_ln_h", "thru pcu/ln/h"),
     ("collisions", "collisions"), ("frames_sent", "frames tx"),

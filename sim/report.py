@@ -68,6 +68,11 @@ FIGURES = (
                  "Mean delay before entering, non-EVs", "s"),
     MetricFigure("mean_depart_delay_s_ev", "enter_delay_ev.png",
                  "Mean delay before entering, EVs", "s"),
+    # Time loss plus the wait to enter, over all the demand, those never let in included.
+    MetricFigure("mean_total_delay_s_nonev", "total_delay_nonev.png",
+                 "Mean total delay of non-EVs (all demand)", "s"),
+    MetricFigure("mean_total_delay_s_ev", "total_delay_ev.png",
+                 "Mean total delay of EVs (all demand)", "s"),
     MetricFigure("mean_queue_veh", "queue.png", "Mean queue length", "vehicles"),
     # Of the queue, those standing (< 0.1 m/s): the queue above counts everyone in the zone
     # not yet across the line, moving or not.
@@ -79,7 +84,7 @@ FIGURES = (
 # demand for a seed, so fewer means vehicles held outside it, whose wait the waiting
 # times do not count (docs/metrics.md).
 ENTERED = MetricFigure("departed", "", "Vehicles entered", "per segment")
-NEVER_ENTERED = MetricFigure("never_entered", "", "Never entered", "whole run")
+NEVER_ENTERED = MetricFigure("never_entered", "", "Never entered", "per segment")
 COLUMNS = (*FIGURES, ENTERED, NEVER_ENTERED)
 _LEGEND_INSIDE_CHARS = 30  # longer series labels go below the axes
 

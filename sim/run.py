@@ -247,6 +247,9 @@ class Run:
             finished = t_ns >= profile_end_ns and driver.pending_departures == 0
             if finished or t_ns >= end_ns:
                 break
+        ids, types, waited = driver.not_entered()
+        recorder.write("/sim/not_entered",
+                       rec.NotEntered(ids=ids, station_type=types, waited_s=waited), t_ns)
         wall = self._wall(wall_start)
         recorder.write("/run/progress", rec.Progress(segment=rec.RUN_ENDED, wall_s=wall), t_ns)
         summary = self.metrics.summary()

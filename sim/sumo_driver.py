@@ -210,6 +210,14 @@ class SumoDriver:
     def vehicles_in_network(self) -> int:
         return libsumo.vehicle.getIDCount()
 
+    def not_entered(self) -> tuple[list[str], list[str], list[float]]:
+        """The vehicles due that SUMO could not insert yet: ids, station types, and how
+        long each has waited (for the metrics only)."""
+        ids = list(libsumo.simulation.getPendingVehicles())
+        types = [self._station_type(libsumo.vehicle.getTypeID(vid)) for vid in ids]
+        waited = [round(libsumo.vehicle.getDepartDelay(vid), 3) for vid in ids]
+        return ids, types, waited
+
     @property
     def pending_departures(self) -> int:
         return libsumo.simulation.getMinExpectedNumber()

@@ -510,8 +510,6 @@ def result_rows(run: PlannedRun, summary: dict) -> list[dict[str, Any]]:
     for seg in summary["segments"]:
         row: dict[str, Any] = {"run_name": run.name}
         row |= {key: value for key, value in seg.items() if not isinstance(value, dict)}
-        # Of the whole run, on each of its rows: in no segment's means, they never got in.
-        row["never_entered"] = summary.get("waiting_to_enter_at_end")
         clash = set(row) & set(config)
         row |= {(f"config.{k}" if k in clash else k): v for k, v in config.items()}
         rows.append(row)

@@ -153,3 +153,20 @@ def test_a_log_that_stops_at_a_segments_first_step_has_that_segment() -> None:
     third = s["segments"][2]
     assert third["departed"] == 0 and third["mean_queue_veh"] == 0.0  # one sample, not null
     assert third["throughput_pcu_ln_h"] is None  # over no time: unknown
+
+
+def test_the_total_delay_counts_the_vehicles_that_never_entered() -> None:
+    m = _fed([[0.0, 0.0], [0.1, 0.0], [0.25, 0.06]], delays=[4.5, 1.5])
+    # At the end (0.3 s), two vehicles never got in: a car that had waited 0.2 s, an EV 0.1 s.
+    m("/sim/not_entered", rec.NotEntered(ids=["c2", "e2"], station_type=["car", "ev"],
+                                         waited_s=[0.2, 0.1]), 3 * STEP_NS)
+    s = m.summary()
+    assert s["never_entered"] == 2 and s["segments"][0]["never_entered"] == 2
+    assert s["mean_total_delay_s_nonev"] == pytest.approx((0.25 + 4.5 + 0.2) / 2)
+    assert s["mean_total_delay_s_ev"] == pytest.approx((0.06 + 1.5 + 0.1) / 2)
+    assert s["mean_depart_delay_s_nonev"] == 4.5  # of those that got in, as before
+
+
+def test_without_the_end_record_the_total_delay_is_unknown() -> None:
+    s = _fed([[0.0, 0.0]] * 3, delays=[4.5, 1.5]).summary()  # an interrupted run, say
+    assert s["mean_total_delay_s_nonev"] is None and s["never_entered"] is None

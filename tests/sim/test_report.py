@@ -46,6 +46,8 @@ def synthetic(controllers: tuple[str, ...] = ("fixed", "vtl-ev"), seeds: int = 3
                                  "mean_time_loss_s_ev": math.nan,
                                  "mean_depart_delay_s_nonev": 0.5 * seed,
                                  "mean_depart_delay_s_ev": math.nan,
+                                 "mean_total_delay_s_nonev": 3.0 * seed,
+                                 "mean_total_delay_s_ev": math.nan,
                                  "mean_queue_veh": float(seed + i),
                                  "mean_halting_veh": float(seed),
                                  "throughput_pcu_ln_h": 100.0 + (c == "vtl-ev") * 50,

@@ -19,7 +19,8 @@ STEP_NS = 100_000_000  # the default 0.1 s step
 METRIC_KEYS = (
     "sim_time_s", "departed", "arrived", "mean_wait_s_ev", "mean_wait_s_nonev",
     "mean_time_loss_s_ev", "mean_time_loss_s_nonev", "mean_depart_delay_s_ev",
-    "mean_depart_delay_s_nonev", "mean_waiting_to_enter_veh", "mean_queue_veh",
+    "mean_depart_delay_s_nonev", "mean_waiting_to_enter_veh", "mean_total_delay_s_ev",
+    "mean_total_delay_s_nonev", "never_entered", "mean_queue_veh",
     "throughput_pcu_ln_h",
     "collisions", "frames_sent", "frames_delivered", "frames_dropped", "wall_s", "rtf",
 )
@@ -89,6 +90,17 @@ def test_every_vehicle_due_either_entered_or_is_counted_outside(
     due = sum(1 for t in departs if t <= s["sim_time_s"])
     assert s["waiting_to_enter_at_end"] > 0
     assert s["departed"] + s["waiting_to_enter_at_end"] == due
+    assert s["never_entered"] == s["waiting_to_enter_at_end"]
+    assert sum(seg["never_entered"] for seg in s["segments"]) == s["never_entered"]
+    # The delay of all the demand: time loss plus depart delay of those that got in, and
+    # what the others had waited when the run ended (recorded once, at its end).
+    (left,) = [r for topic, r, _ in iter_records(run.mcap) if topic == "/sim/not_entered"]
+    waited = [w for w, t in zip(left.waited_s, left.station_type, strict=True) if t == "car"]
+    entered = s["departed"] - s["evs"]
+    expected = ((s["mean_time_loss_s_nonev"] + s["mean_depart_delay_s_nonev"]) * entered
+                + sum(waited)) / (entered + len(waited))
+    assert s["mean_total_delay_s_nonev"] == pytest.approx(expected)
+    assert min(waited) > 0
     assert s["mean_depart_delay_s_nonev"] > 0 and s["mean_waiting_to_enter_veh"] > 0
     for seg in s["segments"]:
         assert seg["mean_depart_delay_s_nonev"] >= 0 and seg["mean_waiting_to_enter_veh"] >= 0
