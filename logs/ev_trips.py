@@ -28,8 +28,10 @@ PLACES = ("beyond_zone", "zone", "junction", "elsewhere")
 @dataclass
 class EvTrip:
     vehicle_id: str
-    departed_s: float  # when it entered the network
-    depart_delay_s: float | None = None  # how long after its departure time (None: older log)
+    departed_s: float | None  # when it entered the network (None: it never did)
+    # How long after its departure time it entered (None: older log); for one that never
+    # entered, how long it had waited when the run ended.
+    depart_delay_s: float | None = None
     lane_id: str = ""  # the approach lane it was first seen on ("" if never on one)
     crossed_s: float | None = None  # when it crossed the stop line
     wait_s: float = 0.0  # time at < 0.1 m/s, as the summary counts it
@@ -62,6 +64,11 @@ class EvTrips:
                     self._trips[spawn.vehicle_id] = EvTrip(
                         spawn.vehicle_id, t_ns / NS_PER_S,
                         depart_delay_s=delays[i] if delays else None)
+        elif isinstance(record, r.NotEntered):
+            for vid, station, waited_s in zip(record.ids, record.station_type, record.waited_s,
+                                              strict=True):
+                if station == "ev":  # the worst case of all: held out of the network
+                    self._trips[vid] = EvTrip(vid, None, depart_delay_s=waited_s)
         elif isinstance(record, r.GroundTruth) and self._trips:
             self._on_truth(record, t_ns)
 
@@ -93,7 +100,8 @@ class EvTrips:
 
     def trips(self) -> list[EvTrip]:
         """The EVs in order of departure."""
-        return sorted(self._trips.values(), key=lambda t: (t.departed_s, t.vehicle_id))
+        return sorted(self._trips.values(), key=lambda t: (
+            t.departed_s is None, t.departed_s or 0.0, t.vehicle_id))
 
 
 def trip_dict(trip: EvTrip) -> dict[str, object]:

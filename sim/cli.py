@@ -362,6 +362,10 @@ def ev_table(trips: list[EvTrip]) -> str:
     rows = [head]
     for t in trips:
         split = t.loss_by_place_s if t.time_loss_s is not None else {}
+        if t.departed_s is None:  # never entered: its enter delay is the time it waited
+            rows.append([t.vehicle_id, "never", _fmt(t.depart_delay_s),
+                         *["-"] * (len(head) - 3)])
+            continue
         rows.append([t.vehicle_id, f"{t.departed_s:.1f}", _fmt(t.depart_delay_s),
                      t.lane_id or "-",
                      _fmt(t.crossed_s), str(t.halts), _fmt(t.wait_s), _fmt(t.time_loss_s),

@@ -98,3 +98,18 @@ def test_a_depart_delay_column_of_the_wrong_length_is_an_error() -> None:
     with pytest.raises(ValueError, match="0.1 s: 2 depart delays for 1 vehicles"):
         for topic, record, t in records:
             trips(topic, record, t)
+
+
+def test_an_ev_that_never_entered_is_listed_with_its_wait_outside(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    path = tmp_path / "run.mcap"
+    recorder = Recorder(path)
+    for topic, record, t in _records():
+        recorder.write(topic, record, t)
+    recorder.write("/sim/not_entered", rec.NotEntered(
+        ids=["c9", "e9"], station_type=["car", "ev"], waited_s=[3.0, 40.5]), 8 * STEP_NS)
+    recorder.finish()
+    assert main(["replay", "evs", str(path)]) == 0
+    rows = [line.split() for line in capsys.readouterr().out.splitlines()[1:]]
+    assert [row[0] for row in rows] == ["e1", "e9"]  # the car is not an EV; last, it
+    assert rows[1][1:4] == ["never", "40.50", "-"]
