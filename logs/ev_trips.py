@@ -61,8 +61,8 @@ class EvTrips:
                                  f"delays for {len(record.vehicles)} vehicles")
             for i, spawn in enumerate(record.vehicles):
                 if spawn.station_type == "ev":
-                    self._trips[spawn.vehicle_id] = EvTrip(
-                        spawn.vehicle_id, t_ns / NS_PER_S,
+                    self._trips[spawn.vehicle_id] = EvTrip(  # inserted at its step's start
+                        spawn.vehicle_id, t_ns / NS_PER_S - self._step_s,
                         depart_delay_s=delays[i] if delays else None)
         elif isinstance(record, r.NotEntered):
             for vid, station, waited_s in zip(record.ids, record.station_type, record.waited_s,

@@ -23,9 +23,10 @@ recomputed from its log are the same by construction. Definitions:
   ended, counted in no mean (both null in logs made before they were recorded).
 - total delay: of every vehicle due to depart in a segment, its time loss plus its
   depart delay, and for one that never entered, the time it had waited when the run
-  ended (so a lower bound). The one delay figure that counts all of the demand; null
-  without the time loss, the depart delays or the run's end. `never_entered`: those
-  vehicles, per segment of their departure time and for the whole run.
+  ended (so a lower bound, as is the time loss of those still in the network). The one
+  delay figure that counts all of the demand; null without the time loss, the depart
+  delays or the run's end. `never_entered`: those vehicles, per segment of their
+  departure time and for the whole run (null without the run's end).
 - queue: vehicles on the approaches within the control zone that have not
   crossed the stop line, sampled each simulated second; `mean_halting_veh`
   counts those of them at speed < 0.1 m/s.
@@ -43,6 +44,7 @@ recomputed from its log are the same by construction. Definitions:
 
 from __future__ import annotations
 
+import copy
 from collections import Counter
 from dataclasses import dataclass, field
 from typing import Any
@@ -268,21 +270,26 @@ class Metrics:
 
     def _total_known(self) -> bool:
         """The total delay needs the time loss, the depart delays and who never entered."""
-        return (self._has_time_loss and self._not_entered is not None
-                and any(v.depart_delay_s is not None for v in self._vehicles.values()))
+        if self._not_entered is None:
+            return False
+        return not self._vehicles or (self._has_time_loss and any(
+            v.depart_delay_s is not None for v in self._vehicles.values()))
 
     @property
     def complete(self) -> bool:
-        """Whether the run's end was recorded (not interrupted, nor its log cut off)."""
+        """Whether the run's normal end was recorded (not interrupted or aborted, nor its
+        log cut off)."""
         return r.RUN_ENDED in self._wall_s
 
     # -- the summary ------------------------------------------------------------
     def summary(self) -> dict:
         assert self.setup is not None, "no RunSetup record: not a vtl run log"
         setup = self.setup
+        # The vehicles go into copies: the records' counters stay as they are, so a second
+        # call gives the same summary.
+        run, segments_b = copy.deepcopy(self._run), copy.deepcopy(self._buckets)
         for vehicle in self._vehicles.values():
-            buckets = [self._run] + ([self._buckets[vehicle.segment]] if vehicle.segment >= 0
-                                     else [])
+            buckets = [run] + ([segments_b[vehicle.segment]] if vehicle.segment >= 0 else [])
             for bucket in buckets:
                 (bucket.waits_ev if vehicle.is_ev else bucket.waits_nonev).append(vehicle.wait_s)
                 if self._has_time_loss:
@@ -299,16 +306,16 @@ class Metrics:
         covered_s = self._t_ns / NS_PER_S if not self.complete else float("inf")
         out: dict[str, Any] = {"run_name": setup.run_name, "controller": setup.controller,
                                "seed": setup.seed, "complete": self.complete}
-        out |= self._bucket_summary(self._run, self._t_ns / NS_PER_S, profile_s,
+        out |= self._bucket_summary(run, self._t_ns / NS_PER_S, profile_s,
                                     self._wall_s.get(r.RUN_ENDED))
         # Throughput is over the profile's window: crossings in the drain do not count.
-        in_window_pcu = sum(b.crossed_pcu for b in self._buckets)
+        in_window_pcu = sum(b.crossed_pcu for b in segments_b)
         lane_hours = setup.inbound_lanes * min(profile_s, covered_s) / 3600.0
         out["throughput_pcu_ln_h"] = in_window_pcu / lane_hours if lane_hours > 0 else None
         previous_wall = 0.0
         segments = []
         start_s = 0.0
-        for i, bucket in enumerate(self._buckets):
+        for i, bucket in enumerate(segments_b):
             wall = self._wall_s.get(i)
             seg_wall = None if wall is None else wall - previous_wall
             previous_wall = wall if wall is not None else previous_wall
@@ -329,8 +336,8 @@ class Metrics:
             "by_type": {k: dict(sorted(v.items())) for k, v in sorted(self._by_type.items())},
             "dropped_by_reason": dict(sorted(self._drop_reasons.items())),
             "rejected": dict(sorted(self._rejected.items())),
-            "mean_latency_ms": (self._latency_sum_ns / self._run.frames_delivered / 1e6
-                                if self._run.frames_delivered else None),
+            "mean_latency_ms": (self._latency_sum_ns / run.frames_delivered / 1e6
+                                if run.frames_delivered else None),
         }
         return out
 

@@ -59,6 +59,7 @@ def iter_records(path: Path, log: RunLog | None = None,
 def _records(reader: StreamReader, path: Path, log: RunLog,
              decoders: dict[str, msgspec.json.Decoder], topics: dict[int, str],
              ) -> Iterator[tuple[str, msgspec.Struct, int]]:
+    seen_end = False
     try:
         for record in reader.records:
             if isinstance(record, Channel):
@@ -69,10 +70,13 @@ def _records(reader: StreamReader, path: Path, log: RunLog,
                 topic = topics.get(record.channel_id, "")
                 if topic == "/run/summary":
                     log.summary = json.loads(record.data)
+                    log.ended = log.ended or seen_end  # written after the run's end
                 elif topic in decoders:
                     decoded = decoders[topic].decode(record.data)
+                    # The run's end, then its summary (older logs of aborted runs have the
+                    # end marker, never a summary).
                     if isinstance(decoded, Progress) and decoded.segment == RUN_ENDED:
-                        log.ended = True
+                        seen_end = True
                     yield topic, decoded, record.log_time
     except (McapError, EOFError, ValueError, struct.error) as exc:
         # struct.error: fewer bytes left than a header needs (the file is cut off in it).

@@ -88,10 +88,12 @@ TABLE_KEYS = (
     ("pcu_per_lane_h", "pcu/ln/h"), ("departed", "departed"), ("arrived", "arrived"),
     ("mean_wait_s_ev", "wait EV s"), ("mean_wait_s_nonev", "wait non-EV s"),
     ("mean_time_loss_s_ev", "loss EV s"), ("mean_time_loss_s_nonev", "loss non-EV s"),
+    ("mean_depart_delay_s_ev", "enter delay EV s"),
+    ("mean_depart_delay_s_nonev", "enter delay non-EV s"),
     # Time loss plus the wait to enter, of all the demand (docs/metrics.md: total delay).
-    ("mean_total_delay_s_ev", "delay all EV s"),
-    ("mean_total_delay_s_nonev", "delay all non-EV s"),
-    ("never_entered", "never in"),
+    ("mean_total_delay_s_ev", "total delay EV s"),
+    ("mean_total_delay_s_nonev", "total delay non-EV s"),
+    ("never_entered", "never entered"),
     ("mean_queue_veh", "queue veh"), ("mean_waiting_to_enter_veh", "outside veh"),
     ("throughput_pcu_ln_h", "thru pcu/ln/h"),
     ("collisions", "collisions"), ("frames_sent", "frames tx"),
@@ -110,7 +112,7 @@ def summary_table(summary: dict) -> str:
             f"{summary['sim_time_s']:.1f} s simulated in {_fmt(summary.get('wall_s'))} s "
             f"(rtf {_fmt(summary.get('rtf'))}), {summary['unfinished']} vehicles unfinished")
     outside = summary.get("waiting_to_enter_at_end")
-    if outside and summary.get("complete", True):  # counted in no mean: they never got in
+    if outside and summary.get("complete", True):  # only the total delay counts them
         head += f", {outside} never entered (their entry lane stayed full)"
     return "\n".join([head, *lines])
 
@@ -423,10 +425,10 @@ def _cmd_report(args: argparse.Namespace) -> int:
         print(f"vtl: error: {exc}", file=sys.stderr)
         return 2
     if report.older:
-        print(f"warning: {len(report.older)} runs were made before the depart delay was "
-              "recorded and count vehicles by entry time (report.md names them): delete "
-              "their directories and run the sweep again to compare like with like",
-              file=sys.stderr)
+        runs = "1 run was" if len(report.older) == 1 else f"{len(report.older)} runs were"
+        print(f"warning: {runs} made with older metrics (no depart delay or total delay; "
+              "report.md names them): delete their directories and run the sweep again to "
+              "compare like with like", file=sys.stderr)
     if report.queue is not None:
         for name in report.queue.missing:
             print(f"warning: {name} has no run.mcap: it is not in the queue over time",

@@ -395,12 +395,15 @@ class Report:
 
 
 def older_runs(table: pd.DataFrame) -> list[str]:
-    """Runs whose results predate the depart delay (no value in any of their segments)."""
-    column = "mean_depart_delay_s_nonev"
-    if column not in table.columns:
-        return sorted(table["run_name"].unique())
-    known = table.groupby("run_name")[column].apply(lambda values: values.notna().any())
-    return sorted(name for name, has in known.items() if not has)
+    """Runs whose results predate the depart delay or the total delay: none of their
+    segments has a depart delay, or none says how many never entered."""
+    older: set[str] = set()
+    for column in ("mean_depart_delay_s_nonev", "never_entered"):
+        if column not in table.columns:
+            return sorted(table["run_name"].unique())
+        known = table.groupby("run_name")[column].apply(lambda values: values.notna().any())
+        older |= {name for name, has in known.items() if not has}
+    return sorted(older)
 
 
 def make_report(sweep_dir: Path, out_dir: Path | None = None, timeseries: bool = True) -> Report:
@@ -439,8 +442,8 @@ def make_report(sweep_dir: Path, out_dir: Path | None = None, timeseries: bool =
     ]
     older = older_runs(table)
     if older:
-        text += [f"Made before the depart delay was recorded, so counting vehicles by when "
-                 f"they entered, not by their departure time, and with no depart delay: "
+        text += [f"Made with older metrics (counting vehicles by when they entered, not by "
+                 f"their departure time, or without the total delay): "
                  f"{', '.join(older)}. Their segments are not comparable with the others'; "
                  "to compare like with like, delete their directories and run the sweep "
                  "again.", ""]

@@ -55,7 +55,8 @@ def _trips(with_loss: bool = True) -> EvTrips:
 
 def test_an_evs_time_loss_is_split_by_where_it_was_lost() -> None:
     (trip,) = _trips().trips()  # the car is not an EV
-    assert (trip.vehicle_id, trip.lane_id, trip.departed_s) == ("e1", "N_in_1", 0.1)
+    # Recorded after the step it was inserted in (0.1 s), at that step's start.
+    assert (trip.vehicle_id, trip.lane_id, trip.departed_s) == ("e1", "N_in_1", 0.0)
     assert trip.depart_delay_s == 12.5  # its own, not the car's
     assert trip.crossed_s == pytest.approx(0.6)  # the first step off the approach
     assert trip.halts == 2 and trip.wait_s == pytest.approx(0.3)

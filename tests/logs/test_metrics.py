@@ -170,3 +170,26 @@ def test_the_total_delay_counts_the_vehicles_that_never_entered() -> None:
 def test_without_the_end_record_the_total_delay_is_unknown() -> None:
     s = _fed([[0.0, 0.0]] * 3, delays=[4.5, 1.5]).summary()  # an interrupted run, say
     assert s["mean_total_delay_s_nonev"] is None and s["never_entered"] is None
+
+
+def test_a_second_summary_is_the_same() -> None:
+    m = _fed([[0.0, 0.0], [0.1, 0.0], [0.25, 0.06]], delays=[4.5, 1.5])
+    m("/sim/not_entered", rec.NotEntered(ids=["c2"], station_type=["car"], waited_s=[0.2]),
+      3 * STEP_NS)
+    assert m.summary() == m.summary()
+
+
+def test_a_vehicle_that_never_entered_counts_in_the_segment_it_was_due_in() -> None:
+    m = Metrics()
+    m("/run/setup", rec.RunSetup(
+        run_name="t", controller="fixed", seed=1, step_ns=NS_PER_S, segments_s=(10.0, 10.0),
+        segments_pcu_per_lane_h=(400.0, 800.0), zone_radius_m=200.0, inbound_lanes=1,
+        pcu_by_type={"car": 1.0}), 0)
+    # At the end (25 s, in the drain): due at 7 s, 12 s and 19 s; none got in.
+    m("/sim/not_entered", rec.NotEntered(ids=["a", "b", "c"], station_type=["car"] * 3,
+                                         waited_s=[18.0, 13.0, 6.0]), 25 * NS_PER_S)
+    s = m.summary()
+    assert [seg["never_entered"] for seg in s["segments"]] == [1, 2]
+    assert s["segments"][0]["mean_total_delay_s_nonev"] == pytest.approx(18.0)
+    assert s["segments"][1]["mean_total_delay_s_nonev"] == pytest.approx(9.5)
+    assert s["never_entered"] == 3 and s["mean_total_delay_s_nonev"] == pytest.approx(37 / 3)

@@ -177,4 +177,4 @@ def test_the_run_table_says_how_many_never_entered_only_of_a_whole_run() -> None
     base = {"controller": "fixed", "seed": 1, "sim_time_s": 50.0, "wall_s": 1.0, "rtf": 50.0,
             "unfinished": 3, "segments": [], "waiting_to_enter_at_end": 4}
     assert "4 never entered" in summary_table({**base, "complete": True}).splitlines()[0]
-    assert "never entered" not in summary_table({**base, "complete": False})
+    assert "never entered" not in summary_table({**base, "complete": False}).splitlines()[0]

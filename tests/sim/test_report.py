@@ -48,6 +48,7 @@ def synthetic(controllers: tuple[str, ...] = ("fixed", "vtl-ev"), seeds: int = 3
                                  "mean_depart_delay_s_ev": math.nan,
                                  "mean_total_delay_s_nonev": 3.0 * seed,
                                  "mean_total_delay_s_ev": math.nan,
+                                 "never_entered": 0,
                                  "mean_queue_veh": float(seed + i),
                                  "mean_halting_veh": float(seed),
                                  "throughput_pcu_ln_h": 100.0 + (c == "vtl-ev") * 50,
@@ -216,8 +217,12 @@ def test_runs_made_before_the_depart_delay_are_named(
     table.loc[table["run_name"] == old, "mean_depart_delay_s_nonev"] = math.nan
     write_results(table, tmp_path)
     assert main(["report", str(tmp_path), "--no-timeseries"]) == 0
-    assert "1 runs were made before the depart delay was recorded" in capsys.readouterr().err
+    assert "warning: 1 run was made with older metrics" in capsys.readouterr().err
     text = (tmp_path / "report" / REPORT_FILE).read_text()
-    assert f"and with no depart delay: {old}." in text
+    assert f"or without the total delay): {old}." in text
+    between = synthetic(seeds=2)  # a depart delay, but no total delay yet
+    between.loc[between["run_name"] == old, "never_entered"] = math.nan
+    write_results(between, tmp_path)
+    assert make_report(tmp_path, timeseries=False).older == (old,)
     write_results(synthetic(seeds=2), tmp_path)  # all of today: nothing to say
     assert make_report(tmp_path, timeseries=False).older == ()

@@ -115,6 +115,10 @@ def test_every_vehicle_due_either_entered_or_is_counted_outside(
                 assert (t_ns - STEP_NS) / 1e9 - delay == pytest.approx(due[spawn.vehicle_id])
                 delayed += delay > 0
     assert delayed > 0
+    (left,) = [r for topic, r, t in iter_records(run.mcap) if topic == "/sim/not_entered"]
+    end_s = s["sim_time_s"]
+    for vid, waited_s in zip(left.ids, left.waited_s, strict=True):
+        assert end_s - waited_s == pytest.approx(due[vid])  # the segment it is counted in
 
 
 def test_other_volumes_drive_the_demand_and_the_segments(

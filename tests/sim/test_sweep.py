@@ -249,9 +249,11 @@ def test_sweep_makes_every_run_and_the_tables(mini: SweepResult) -> None:
     assert sorted(set(zip(table.controller, table.seed, strict=True))) == [
         ("fixed", 1), ("fixed", 2), ("vtl-ev", 1), ("vtl-ev", 2)]
     assert table.groupby("run_name").pcu_per_lane_h.apply(list).tolist() == [SMOKE_VOLUMES] * 4
-    # The run's vehicles that never got in, on each of its rows (in no segment's means).
-    assert (table.groupby("run_name").never_entered.nunique() == 1).all()
-    assert (table.never_entered >= 0).all()
+    # Per segment, the vehicles due in it that never got in: the run's, all told.
+    for outcome in mini.outcomes:
+        summary = json.loads((mini.out_dir / outcome.run.name / "summary.json").read_text())
+        rows = table[table.run_name == outcome.run.name]
+        assert rows.never_entered.sum() == summary["never_entered"]
     assert (table.profile == "smoke").all() and (table.drain_s == 0).all()
     csv = pd.read_csv(mini.out_dir / RESULTS_CSV)
     assert len(csv) == len(table) and list(csv.columns) == list(table.columns)
