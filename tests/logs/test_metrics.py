@@ -13,16 +13,24 @@ STEP_NS = 100_000_000
 NS_PER_S = 1_000_000_000
 
 
+def _set_up(segments_s: tuple[float, ...], step_ns: int = STEP_NS, inbound_lanes: int = 8,
+            controller: str = "fixed") -> Metrics:
+    """A Metrics that has seen the RunSetup of a run of these segments (400 pcu/lane/h
+    each; a car and an EV count 1 pcu)."""
+    m = Metrics()
+    m("/run/setup", rec.RunSetup(
+        run_name="t", controller=controller, seed=1, step_ns=step_ns, segments_s=segments_s,
+        segments_pcu_per_lane_h=(400.0,) * len(segments_s), zone_radius_m=200.0,
+        inbound_lanes=inbound_lanes, pcu_by_type={"car": 1.0, "ev": 1.0}), 0)
+    return m
+
+
 def _fed(losses: list[list[float]] | None, delays: list[float] | None = None,
          outside: list[int] | None = None) -> Metrics:
     """Two vehicles (a car and an EV) for three steps; the car halts in the last two.
     delays: their depart delays; outside: vehicles waiting to enter, at each step (steps of
     1 s here, so each is a queue sample)."""
-    m = Metrics()
-    m("/run/setup", rec.RunSetup(
-        run_name="t", controller="vtl-ev", seed=1, step_ns=STEP_NS, segments_s=(10.0,),
-        segments_pcu_per_lane_h=(400.0,), zone_radius_m=200.0, inbound_lanes=8,
-        pcu_by_type={"car": 1.0, "ev": 1.0}), 0)
+    m = _set_up((10.0,), controller="vtl-ev")
     m("/sim/departed", rec.Departed(vehicles=[factories.spawn("c1"),
                                               factories.spawn("e1", station="ev")],
                                     depart_delay_s=delays or []), STEP_NS)
@@ -89,11 +97,7 @@ def test_a_depart_delay_column_of_the_wrong_length_is_an_error() -> None:
 
 
 def test_a_vehicle_belongs_to_the_segment_of_its_departure_time_not_its_entry() -> None:
-    m = Metrics()
-    m("/run/setup", rec.RunSetup(
-        run_name="t", controller="fixed", seed=1, step_ns=STEP_NS, segments_s=(10.0, 10.0),
-        segments_pcu_per_lane_h=(400.0, 800.0), zone_radius_m=200.0, inbound_lanes=8,
-        pcu_by_type={"car": 1.0}), 0)
+    m = _set_up((10.0, 10.0))
     # Due at 7 s and at 10 s, both inserted in the step from 12 s (recorded at its end,
     # 12.1 s); one due at 5 s inserted in the drain; one due at 9.9 s, in its own time.
     m("/sim/departed", rec.Departed(vehicles=[factories.spawn("a"), factories.spawn("b")],
@@ -112,11 +116,7 @@ def test_a_vehicle_belongs_to_the_segment_of_its_departure_time_not_its_entry() 
 def _three_segments(end_s: float, ended: bool) -> dict:
     """A car crossing the line at 4 s and one at 12 s, in a profile of three 10 s
     segments, recorded up to `end_s`; `ended`: the run's end was recorded."""
-    m = Metrics()
-    m("/run/setup", rec.RunSetup(
-        run_name="t", controller="fixed", seed=1, step_ns=NS_PER_S, segments_s=(10.0,) * 3,
-        segments_pcu_per_lane_h=(400.0,) * 3, zone_radius_m=200.0, inbound_lanes=1,
-        pcu_by_type={"car": 1.0}), 0)
+    m = _set_up((10.0,) * 3, step_ns=NS_PER_S, inbound_lanes=1)
     m("/sim/departed", rec.Departed(vehicles=[factories.spawn("a"), factories.spawn("b")],
                                     depart_delay_s=[0.0, 0.0]), NS_PER_S)
     for k in range(1, int(end_s) + 1):
@@ -180,11 +180,7 @@ def test_a_second_summary_is_the_same() -> None:
 
 
 def test_a_vehicle_that_never_entered_counts_in_the_segment_it_was_due_in() -> None:
-    m = Metrics()
-    m("/run/setup", rec.RunSetup(
-        run_name="t", controller="fixed", seed=1, step_ns=NS_PER_S, segments_s=(10.0, 10.0),
-        segments_pcu_per_lane_h=(400.0, 800.0), zone_radius_m=200.0, inbound_lanes=1,
-        pcu_by_type={"car": 1.0}), 0)
+    m = _set_up((10.0, 10.0), step_ns=NS_PER_S, inbound_lanes=1)
     # At the end (25 s, in the drain): due at 7 s, 12 s and 19 s; none got in.
     m("/sim/not_entered", rec.NotEntered(ids=["a", "b", "c"], station_type=["car"] * 3,
                                          waited_s=[18.0, 13.0, 6.0]), 25 * NS_PER_S)
