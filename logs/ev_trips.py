@@ -55,10 +55,7 @@ class EvTrips:
             self.zone_radius_m = record.zone_radius_m
             self._step_s = record.step_ns / NS_PER_S
         elif isinstance(record, r.Departed):
-            delays = record.depart_delay_s
-            if delays and len(delays) != len(record.vehicles):
-                raise ValueError(f"departures at {t_ns / NS_PER_S:g} s: {len(delays)} depart "
-                                 f"delays for {len(record.vehicles)} vehicles")
+            delays = r.depart_delays(record, t_ns)
             for i, spawn in enumerate(record.vehicles):
                 if spawn.station_type == "ev":
                     self._trips[spawn.vehicle_id] = EvTrip(  # inserted at its step's start

@@ -125,6 +125,7 @@ class Metrics:
         self._rejected: Counter[str] = Counter()
         self._latency_sum_ns = 0
         self._has_time_loss = False  # logs made before it was recorded have none
+        self._has_depart_delay = False  # nor these
         self._waiting_to_enter: int | None = None  # at the latest step (None: not recorded)
         self._not_entered: r.NotEntered | None = None  # recorded at the run's end
 
@@ -155,10 +156,8 @@ class Metrics:
 
     def _on_Departed(self, rec: r.Departed, t_ns: int) -> None:
         assert self.setup is not None, "RunSetup must come first"
-        delays = rec.depart_delay_s
-        if delays and len(delays) != len(rec.vehicles):
-            raise ValueError(f"departures at {t_ns / NS_PER_S:g} s: {len(delays)} depart "
-                             f"delays for {len(rec.vehicles)} vehicles")
+        delays = r.depart_delays(rec, t_ns)
+        self._has_depart_delay = self._has_depart_delay or bool(delays)
         for i, spawn in enumerate(rec.vehicles):
             pcu = self.setup.pcu_by_type.get(spawn.type_id, 1.0)
             # A vehicle belongs to the segment of its departure time, the demand it is part
@@ -272,8 +271,7 @@ class Metrics:
         """The total delay needs the time loss, the depart delays and who never entered."""
         if self._not_entered is None:
             return False
-        return not self._vehicles or (self._has_time_loss and any(
-            v.depart_delay_s is not None for v in self._vehicles.values()))
+        return not self._vehicles or (self._has_time_loss and self._has_depart_delay)
 
     @property
     def complete(self) -> bool:

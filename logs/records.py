@@ -55,6 +55,16 @@ class Departed(msgspec.Struct, frozen=True, kw_only=True):
     depart_delay_s: list[float] = msgspec.field(default_factory=list)
 
 
+def depart_delays(rec: Departed, t_ns: int) -> list[float]:
+    """The record's depart delays, one per vehicle, or [] in older logs; a column of
+    another length is an error."""
+    delays = rec.depart_delay_s
+    if delays and len(delays) != len(rec.vehicles):
+        raise ValueError(f"departures at {t_ns / 1e9:g} s: {len(delays)} depart delays for "
+                         f"{len(rec.vehicles)} vehicles")
+    return delays
+
+
 class NotEntered(msgspec.Struct, frozen=True, kw_only=True):
     """At the run's end: the vehicles due to depart that never got into the network, with
     how long each had waited for it (SUMO's departDelay so far) (columnar)."""
