@@ -3,7 +3,7 @@
 This is what a road-side unit knows about its own junction before any vehicle
 talks to it: approaches, lanes, movements and which movements conflict. It is
 not ground truth about traffic, so controllers may use it freely. It is built
-once from the SUMO network by `sim.scenario.read_junction_map` and handed to
+once from the SUMO network by `sim.sumo.network.read_junction_map` and handed to
 the ITC (and, in the baselines, to vehicles) as plain data.
 """
 

@@ -1,6 +1,6 @@
 """`actuated`: SUMO's own gap-based actuated light runs the junction; the ITC decides nothing.
 
-The program itself is set up on the simulator side (sim/actuated.py): it is SUMO's
+The program itself is set up on the simulator side (sim/sumo/actuated.py): it is SUMO's
 controller with SUMO's induction loops, a peer reference without any radio. The ITC
 agent stays in the run (it still hears beacons, so radio load is comparable) but sends
 no frame and no light command.

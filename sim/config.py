@@ -21,10 +21,10 @@ from agents.vehicle import VehicleAgentConfig
 from comms.channel import ChannelConfig
 from itc.config import ItcConfig
 from itc.controller import controller_names
-from sim.actuated import ActuatedConfig
-from sim.demand import DemandConfig
 from sim.profiles import PROFILES, VolumeProfile, get_profile, with_volumes
-from sim.scenario import IntersectionConfig
+from sim.sumo.actuated import ActuatedConfig
+from sim.sumo.demand import DemandConfig
+from sim.sumo.network import IntersectionConfig
 
 
 class ConfigError(ValueError):
@@ -64,7 +64,7 @@ class SumoConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_field
 
 # The driver model of every vehicle type (demand.car and demand.ev) that the fleet
 # implies, unless a field is set explicitly. "cav": automated driving, the defaults of
-# sim.demand.VehicleTypeConfig (no imperfection, a decision every step, one speed).
+# sim.sumo.demand.VehicleTypeConfig (no imperfection, a decision every step, one speed).
 # "human": SUMO's defaults for a human driver: Krauss dawdling sigma 0.5, speed factors
 # spread by 0.1 around the limit, and a decision once per second (a 1 s reaction time,
 # within the 0.7-1.5 s of perception-reaction studies).

@@ -131,12 +131,12 @@ def test_output_into_a_closed_pipe_ends_quietly(run_dir: Path) -> None:
 
 def test_a_broken_pipe_that_is_not_the_output_is_not_hidden(
         monkeypatch: pytest.MonkeyPatch) -> None:
-    import sim.cli
+    import sim.cli.commands
 
     def broken(_args: object) -> int:
         raise BrokenPipeError("a worker's pipe")
 
-    monkeypatch.setattr(sim.cli, "_cmd_replay", broken)
+    monkeypatch.setattr(sim.cli.commands, "_cmd_replay", broken)
     with pytest.raises(BrokenPipeError, match="a worker's pipe"):
         main(["replay", "metrics", "x.mcap"])
 

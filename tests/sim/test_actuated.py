@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from sim.actuated import PROGRAM_ID, ActuatedConfig, write_actuated_program
+from sim.sumo.actuated import PROGRAM_ID, ActuatedConfig, write_actuated_program
 
 NET = """<net>
     <tlLogic id="C" type="static" programID="0" offset="0">

@@ -131,8 +131,8 @@ def test_net_without_junction_is_an_error(capsys: pytest.CaptureFixture[str],
 
 def test_progress_estimates_the_time_left_from_the_recent_pace(
         capsys: pytest.CaptureFixture[str]) -> None:
-    from sim.cli import _Progress
-    from sim.run import ProgressInfo
+    from sim.cli.commands import _Progress
+    from sim.pipeline.run import ProgressInfo
 
     progress = _Progress()
     progress.tty = False  # a line every 10 s of wall time
@@ -172,7 +172,7 @@ def test_vtl_config_takes_the_short_forms_of_vtl_run(
 
 
 def test_the_run_table_says_how_many_never_entered_only_of_a_whole_run() -> None:
-    from sim.cli import summary_table
+    from sim.cli.commands import summary_table
 
     base = {"controller": "fixed", "seed": 1, "sim_time_s": 50.0, "wall_s": 1.0, "rtf": 50.0,
             "unfinished": 3, "segments": [], "waiting_to_enter_at_end": 4}

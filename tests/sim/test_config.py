@@ -8,7 +8,7 @@ import json
 import pytest
 
 from sim.config import ConfigError, resolve_config
-from sim.demand import VehicleTypeConfig
+from sim.sumo.demand import VehicleTypeConfig
 
 
 def test_cav_fleet_is_the_automated_default() -> None:

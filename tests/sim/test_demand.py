@@ -12,9 +12,9 @@ import pytest
 import sumolib
 
 from comms.junction_map import JunctionMap
-from sim.demand import DemandConfig, DemandStats, VehicleTypeConfig, generate_demand
 from sim.profiles import Segment, VolumeProfile, get_profile
-from sim.scenario import IntersectionConfig, build_intersection, read_junction_map
+from sim.sumo.demand import DemandConfig, DemandStats, VehicleTypeConfig, generate_demand
+from sim.sumo.network import IntersectionConfig, build_intersection, read_junction_map
 
 STEP_S = 0.1
 

@@ -23,7 +23,7 @@ from logs import records as rec
 from logs.reader import RunLog, iter_records
 from logs.replay import metrics_from_log
 from sim.config import RunConfig, resolve_config
-from sim.run import ProgressInfo, Run, RunAborted, RunResult
+from sim.pipeline.run import ProgressInfo, Run, RunAborted, RunResult
 from tests.sim.conftest import SMOKE, CliRun, comparable
 
 pytestmark = pytest.mark.slow

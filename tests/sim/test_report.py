@@ -11,7 +11,7 @@ import pandas as pd
 import pytest
 
 from sim.cli import main
-from sim.report import (
+from sim.studies.report import (
     FIGURES,
     QUEUE_FIGURE,
     REPORT_FILE,
@@ -24,7 +24,7 @@ from sim.report import (
     series_label,
     t95,
 )
-from sim.sweep import SweepResult, write_results
+from sim.studies.sweep import SweepResult, write_results
 from tests.sim.test_sweep import mini_sweep
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"

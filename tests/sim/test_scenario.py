@@ -10,7 +10,7 @@ import pytest
 import sumolib
 
 from comms.junction_map import JunctionMap, Movement
-from sim.scenario import (
+from sim.sumo.network import (
     IntersectionConfig,
     ScenarioError,
     _run_netconvert,

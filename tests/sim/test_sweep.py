@@ -15,7 +15,7 @@ import pytest
 
 from sim.cli import main
 from sim.config import resolve_config
-from sim.sweep import (
+from sim.studies.sweep import (
     LOG_DIR,
     RESULTS_CSV,
     RESULTS_PARQUET,
@@ -281,7 +281,7 @@ KILLER = """\
 import io, json, os, signal, sys, threading, time
 from pathlib import Path
 
-from sim.sweep import worker_main
+from sim.studies.sweep import worker_main
 
 text = sys.stdin.read()
 cfg = json.loads(text)
@@ -371,7 +371,7 @@ def test_stop_asks_workers_to_finish_then_kills_the_stubborn(
         tmp_path: Path, mode: str, monkeypatch: pytest.MonkeyPatch) -> None:
     import threading
 
-    import sim.sweep as sweep_module
+    import sim.studies.sweep as sweep_module
 
     monkeypatch.setattr(sweep_module, "STOP_GRACE_S", 1.0)
     worker = write(tmp_path, GRACEFUL, "worker.py")

@@ -17,9 +17,9 @@ from typing import Any
 import pandas as pd
 import pytest
 
-from sim import sweep_ray
 from sim.cli import main
-from sim.sweep import (
+from sim.studies import sweep_ray
+from sim.studies.sweep import (
     LOG_DIR,
     RESULTS_CSV,
     RESULTS_PARQUET,
@@ -51,7 +51,7 @@ KILLER = """\
 import io, json, os, signal, sys, threading, time
 from pathlib import Path
 
-from sim.sweep import worker_main
+from sim.studies.sweep import worker_main
 
 out = Path(sys.argv[-1])
 parent = Path(f"/proc/{os.getppid()}/cmdline").read_bytes().replace(b"\\0", b" ")

@@ -3,14 +3,14 @@
 A sweep file names the sweep, gives base values and a grid (dotted config keys, as
 with --set); every combination of the grid is one run. Every combination is
 resolved and validated before anything runs. libsumo is a process-wide singleton,
-so each run is its own worker process (`python -m sim.sweep`, the resolved config
+so each run is its own worker process (`python -m sim.studies.sweep`, the resolved config
 on stdin): a crash or a kill is a failed process, reported with its log, retried
 once, and never stops the other runs. A run whose summary.json is present and
 names it is done and skipped. The summaries are collected into results.parquet
 and results.csv: one row per run and volume segment, the run's config as columns.
 
 Where the worker processes are started is the backend: `local` (threads of this
-process, `workers` at a time) or `ray` (one Ray task per run, sim.sweep_ray). Either
+process, `workers` at a time) or `ray` (one Ray task per run, sim.studies.sweep_ray). Either
 way a run is made by `Workers.execute` and the tables are written here.
 """
 
@@ -36,7 +36,7 @@ from typing import Any
 import pandas as pd
 
 from sim.config import ConfigError, RunConfig, build_config, set_dotted
-from sim.run import SUMMARY_FILE
+from sim.pipeline.run import SUMMARY_FILE
 from sim.termination import end_with_parent, sigterm_as_interrupt
 
 RESULTS_PARQUET = "results.parquet"
@@ -187,7 +187,7 @@ def finished_summary(out_dir: Path, run: PlannedRun) -> dict | None:
 
 def worker_command() -> list[str]:
     """The command that runs one run: the resolved config as JSON on stdin."""
-    return [sys.executable, "-m", "sim.sweep"]
+    return [sys.executable, "-m", "sim.studies.sweep"]
 
 
 @dataclass(frozen=True)
@@ -282,10 +282,10 @@ class Workers:
 
 
 def worker_main(argv: list[str]) -> int:
-    """`python -m sim.sweep OUT_DIR` with the config JSON on stdin: one run, its summary."""
+    """`python -m sim.studies.sweep OUT_DIR` with the config JSON on stdin: one run, its summary."""
     import logging
 
-    from sim.run import run
+    from sim.pipeline.run import run
 
     logging.basicConfig(level=logging.WARNING, format="%(name)s: %(message)s")
     (out_dir,) = argv
@@ -444,7 +444,7 @@ def select_backend(name: str, ray_address: str | None = None) -> Backend:
             raise SweepError("--ray-address is for --backend ray")
         return local_backend
     if name == "ray":
-        from sim.sweep_ray import ray_backend, require_ray
+        from sim.studies.sweep_ray import ray_backend, require_ray
 
         require_ray()
         return functools.partial(ray_backend, address=ray_address)

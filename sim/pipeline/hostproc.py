@@ -1,4 +1,4 @@
-"""Entry point of a host process: `python -m sim.hostproc SPEC.json`."""
+"""Entry point of a host process: `python -m sim.pipeline.hostproc SPEC.json`."""
 
 from __future__ import annotations
 
@@ -10,13 +10,13 @@ import msgspec
 
 from comms.clock import HostFailure
 from comms.session import open_session
-from sim.hosts import HostSpec, serve
+from sim.pipeline.hosts import HostSpec, serve
 
 
 def main(argv: list[str]) -> int:
     logging.basicConfig(level=logging.WARNING, format="%(name)s: %(message)s")
     if len(argv) != 1:
-        print("usage: python -m sim.hostproc SPEC.json", file=sys.stderr)
+        print("usage: python -m sim.pipeline.hostproc SPEC.json", file=sys.stderr)
         return 2
     spec = msgspec.json.decode(Path(argv[0]).read_bytes(), type=HostSpec)
     session = open_session(connect=spec.connect)

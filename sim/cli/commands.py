@@ -17,8 +17,8 @@ from logs.ev_trips import PLACES, EvTrip
 from logs.reader import LogError
 from sim.config import ConfigError, resolve_config
 from sim.profiles import PROFILES
-from sim.scenario import ScenarioError
-from sim.sumo_driver import SumoError
+from sim.sumo.driver import SumoError
+from sim.sumo.network import ScenarioError
 from sim.termination import sigterm_as_interrupt
 
 DESCRIPTION = """\
@@ -51,7 +51,7 @@ class _Progress:
         self._recent: collections.deque[tuple[float, float]] = collections.deque()
 
     def __call__(self, p: object) -> None:
-        from sim.run import ProgressInfo
+        from sim.pipeline.run import ProgressInfo
 
         assert isinstance(p, ProgressInfo)
         rtf = p.t_s / p.wall_s if p.wall_s > 0 else 0.0
@@ -317,7 +317,7 @@ def writable_dir(path: Path) -> Path:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from sim.run import run
+    from sim.pipeline.run import run
 
     cfg = resolve_config(args.config, _overrides(args))
     writable_dir(args.out)
@@ -378,7 +378,7 @@ def ev_table(trips: list[EvTrip]) -> str:
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
-    from sim.sweep import (
+    from sim.studies.sweep import (
         ProgressDisplay,
         finished_summary,
         load_sweep,
@@ -415,7 +415,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    from sim.report import ReportError, make_report
+    from sim.studies.report import ReportError, make_report
 
     if args.out is not None:
         writable_dir(args.out)

@@ -7,10 +7,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from comms.junction_map import JunctionMap
-from sim.actuated import ACTUATED_FILE_NAME, PROGRAM_ID, write_actuated_program
 from sim.config import ConfigError, RunConfig
-from sim.demand import generate_demand
-from sim.scenario import build_intersection, read_junction_map
+from sim.sumo.actuated import ACTUATED_FILE_NAME, PROGRAM_ID, write_actuated_program
+from sim.sumo.demand import generate_demand
+from sim.sumo.network import build_intersection, read_junction_map
 
 ROUTES_FILE_NAME = "demand.rou.xml"
 

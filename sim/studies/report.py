@@ -25,8 +25,8 @@ from mcap.records import Channel, Message
 from mcap.stream_reader import StreamReader
 
 from sim.config import RunConfig
-from sim.run import MCAP_FILE
-from sim.sweep import RESULTS_CSV, RESULTS_PARQUET
+from sim.pipeline.run import MCAP_FILE
+from sim.studies.sweep import RESULTS_CSV, RESULTS_PARQUET
 
 REPORT_FILE = "report.md"
 TABLE_FILE = "table.csv"

@@ -35,7 +35,7 @@ from logs import records as rec
 from logs.metrics import NS_PER_S, Metrics
 from logs.recorder import Recorder
 from sim.config import RunConfig
-from sim.hosts import (
+from sim.pipeline.hosts import (
     ITC_HOST,
     HostSpec,
     ProcessHosts,
@@ -43,8 +43,8 @@ from sim.hosts import (
     vehicle_host_names,
     vehicle_host_of,
 )
-from sim.scenario_files import ScenarioFiles, prepare_scenario
-from sim.sumo_driver import StepTruth, SumoDriver
+from sim.sumo.driver import StepTruth, SumoDriver
+from sim.sumo.files import ScenarioFiles, prepare_scenario
 
 log = logging.getLogger(__name__)
 

@@ -1,4 +1,4 @@
-"""`python -m sim.bench` (make bench): rtf of a co-simulated run beside SUMO alone.
+"""`python -m sim.cli.bench` (make bench): rtf of a co-simulated run beside SUMO alone.
 
 Runs the same network and routes twice in one go on this machine: once with SUMO
 stepping alone (no agents, no radio, no recording; the same SUMO options and the
@@ -17,9 +17,9 @@ from pathlib import Path
 import libsumo
 
 from sim.config import resolve_config
-from sim.run import run
-from sim.scenario_files import prepare_scenario
-from sim.sumo_driver import SumoDriver
+from sim.pipeline.run import run
+from sim.sumo.driver import SumoDriver
+from sim.sumo.files import prepare_scenario
 
 
 def sumo_alone(net: Path, routes: Path, jmap, step_s: float, seed: int, end_s: float) -> float:
@@ -36,7 +36,7 @@ def sumo_alone(net: Path, routes: Path, jmap, step_s: float, seed: int, end_s: f
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(prog="python -m sim.bench", description=__doc__)
+    parser = argparse.ArgumentParser(prog="python -m sim.cli.bench", description=__doc__)
     parser.add_argument("--profile", default="short")
     parser.add_argument("--layout", default="inproc", choices=("inproc", "procs"))
     parser.add_argument("--set", action="append", default=[], dest="sets")

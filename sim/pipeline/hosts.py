@@ -2,7 +2,7 @@
 
 Either way a host is an `agents.host.AgentHost` answering the clock over Zenoh;
 only where it runs differs. `HostSpec` is everything a host needs, so a host
-process can be started from a spec file alone (`python -m sim.hostproc SPEC`).
+process can be started from a spec file alone (`python -m sim.pipeline.hostproc SPEC`).
 """
 
 from __future__ import annotations
@@ -131,7 +131,7 @@ class ProcessHosts:
             self._logs[spec.name] = log_path
             with log_path.open("wb") as log_file:
                 self._procs[spec.name] = subprocess.Popen(
-                    [sys.executable, "-m", "sim.hostproc", str(spec_path)],
+                    [sys.executable, "-m", "sim.pipeline.hostproc", str(spec_path)],
                     stdin=subprocess.DEVNULL, stdout=log_file, stderr=subprocess.STDOUT,
                 )
 
