@@ -7,9 +7,10 @@ clear may be lost).
 
 from __future__ import annotations
 
-from agents.vehicle import NS_PER_S, VehicleAgent, every_n_steps
+from agents.vehicle import VehicleAgent, every_n_steps
 from comms.agent import StepInput, StepOutput
 from comms.frames import EvAck, EvClear, EvRequest, Frame, StationType
+from comms.units import s_to_ns
 from comms.wire import VehicleState
 
 
@@ -54,7 +55,7 @@ class EvAgent(VehicleAgent):
                     lane_id=state.lane_id,
                     dist_to_stop_m=state.dist_to_stop_m,
                     next_edge_id=self.next_edge(state),
-                    eta_ns=step.t_ns + round(eta_s * NS_PER_S),
+                    eta_ns=step.t_ns + s_to_ns(eta_s),
                 ))
         elif self._was_approaching and self._clears_left > 0:
             due = step.k - (self._last_request_k or 0) >= self._repeat_every

@@ -20,9 +20,9 @@ from comms.kinematics import (
     time_to_line,
 )
 from comms.radio import Radio
+from comms.units import NS_PER_S
 from comms.wire import AgentLog, SetLaneChangeMode, SetSpeed, SetSpeedMode, Spawn, VehicleState
 
-NS_PER_S = 1_000_000_000
 _SPEED_DEADBAND_MPS = 0.1  # a new speed command only for a change at least this big
 _MIN_TO_GO_S = 0.1  # time-to-arrival floor when deriving a speed
 _CREEP_MPS = 0.3  # below this a fail-safe approach becomes a stop

@@ -16,14 +16,11 @@ import msgspec
 from comms.frames import SignalState
 from comms.junction_map import JunctionMap
 from comms.signal_groups import AXES, all_red_towards, approach_state, axis_state, yellow_towards
+from comms.units import s_to_ns
 
-NS_PER_S = 1_000_000_000
 HELD = -1  # next_change_t_ns of a green held for an EV
 _COLORS = "Gyr"
 
-
-def _ns(seconds: float) -> int:
-    return round(seconds * NS_PER_S)
 
 
 class VtlPicConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -100,7 +97,7 @@ class VirtualLight:
     def fresh(cls, plan: LightPlan, t_ns: int, target: str) -> VirtualLight:
         """A new light: what the junction shows is unknown, so everything turns yellow first."""
         n = len(plan.greens[target])
-        return cls(plan, "y" * n, "y", target, t_ns + _ns(plan.cfg.yellow_s))
+        return cls(plan, "y" * n, "y", target, t_ns + s_to_ns(plan.cfg.yellow_s))
 
     @classmethod
     def adopt(cls, plan: LightPlan, frame: SignalState) -> VirtualLight | None:
@@ -134,15 +131,15 @@ class VirtualLight:
             return False
         if self.color == "y" and cfg.all_red_s > 0:
             self.shown = all_red_towards(self.shown, self.plan.greens[self.target])
-            self.color, self.ends_ns = "r", t_ns + _ns(cfg.all_red_s)
+            self.color, self.ends_ns = "r", t_ns + s_to_ns(cfg.all_red_s)
             return True
         self.shown = self.plan.greens[self.target]
         self.color = "G"
         held = self.target not in self.plan.axes  # an approach alone: an EV's green
-        self.ends_ns = HELD if held else t_ns + _ns(cfg.green_s)
+        self.ends_ns = HELD if held else t_ns + s_to_ns(cfg.green_s)
         return True
 
     def _to_yellow(self, t_ns: int, target: str) -> None:
         self.shown = yellow_towards(self.shown, self.plan.greens[target])
         self.color, self.target = "y", target
-        self.ends_ns = t_ns + _ns(self.plan.cfg.yellow_s)
+        self.ends_ns = t_ns + s_to_ns(self.plan.cfg.yellow_s)

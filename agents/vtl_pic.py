@@ -23,13 +23,8 @@ from comms.agent import StepInput, StepOutput
 from comms.frames import Beacon, EvAck, EvClear, EvRequest, Frame, SignalState
 from comms.junction_map import JunctionMap
 from comms.radio import Radio
+from comms.units import s_to_ns
 from comms.wire import AgentLog, Spawn, VehicleState
-
-NS_PER_S = 1_000_000_000
-
-
-def _ns(seconds: float) -> int:
-    return round(seconds * NS_PER_S)
 
 
 @dataclass(frozen=True, order=True)
@@ -171,7 +166,7 @@ class VtlPicRole:
         if self._in_zone(own):
             return True
         if (self._last_in_zone_ns is not None
-                and t_ns - self._last_in_zone_ns <= _ns(cfg.listen_after_s)):
+                and t_ns - self._last_in_zone_ns <= s_to_ns(cfg.listen_after_s)):
             return True  # a hand-over naming it may still come
         ahead_m = max(cfg.listen_margin_m, 2 * cfg.neighbour_timeout_s * own.speed_mps)
         return (0 <= own.dist_to_stop_m <= cfg.zone_m + ahead_m
@@ -212,7 +207,7 @@ class VtlPicRole:
             self._step_down()
             return frames
         last = self._last_spat_ns
-        if changed or last is None or t_ns - last >= _ns(self.cfg.spat_interval_s):
+        if changed or last is None or t_ns - last >= s_to_ns(self.cfg.spat_interval_s):
             self._last_spat_ns = t_ns
             frames.append(radio.frame(
                 SignalState, t_ns, (own.x_m, own.y_m), tls_id=self.plan.tls_id,
@@ -222,23 +217,23 @@ class VtlPicRole:
         return frames
 
     def _forget(self, t_ns: int) -> None:
-        timeout = _ns(self.cfg.neighbour_timeout_s)
+        timeout = s_to_ns(self.cfg.neighbour_timeout_s)
         for vid in [v for v, b in self.neighbours.items() if t_ns - b.send_t_ns > timeout]:
             del self.neighbours[vid]
-        hold = _ns(self.cfg.ev_hold_max_s)
+        hold = s_to_ns(self.cfg.ev_hold_max_s)
         for ev_id in [e for e, ev in self.evs.items() if t_ns - ev.first_t_ns > hold]:
             self._ev_done(ev_id)
 
     def _maybe_start(self, t_ns: int, own: VehicleState, logs: list[AgentLog]) -> None:
         """No light is heard and this car is in the zone: elect, and lead if elected."""
         dead_ns = t_ns - self._last_light_ns
-        if not self._in_zone(own) or dead_ns < _ns(self.cfg.light_timeout_s):
+        if not self._in_zone(own) or dead_ns < s_to_ns(self.cfg.light_timeout_s):
             return
         won = elect(self.plan, self.candidates(own))
         if won is None:
             return
         green, leader = won
-        grace = _ns(self.cfg.light_timeout_s + self.cfg.election_grace_s)
+        grace = s_to_ns(self.cfg.light_timeout_s + self.cfg.election_grace_s)
         if leader != self.agent_id and dead_ns < grace:
             return
         self.light = VirtualLight.fresh(self.plan, t_ns, self.first_ev() or green)

@@ -18,8 +18,7 @@ import numpy.typing as npt
 
 from comms.frames import FRAME_TYPES
 from comms.keyed_random import uniform
-
-NS_PER_MS = 1_000_000
+from comms.units import ms_to_ns
 
 # Drop reasons, as recorded. The index of a reason is its code in `Fates.reason`.
 DROP_REASONS: tuple[str, ...] = ("delivered", "out_of_range", "loss")
@@ -89,8 +88,8 @@ class ChannelConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
 
         return LinkParams(
             loss=pick(over.loss, self.loss),
-            latency_ns=round(pick(over.latency_ms, self.latency_ms) * NS_PER_MS),
-            jitter_ns=round(pick(over.jitter_ms, self.jitter_ms) * NS_PER_MS),
+            latency_ns=ms_to_ns(pick(over.latency_ms, self.latency_ms)),
+            jitter_ns=ms_to_ns(pick(over.jitter_ms, self.jitter_ms)),
             range_m=pick(over.range_m, self.range_m),
         )
 

@@ -5,13 +5,13 @@ from __future__ import annotations
 from comms.agent import StepInput, StepOutput
 from comms.junction_map import JunctionMap
 from comms.radio import Radio
+from comms.units import s_to_ns
 from comms.wire import AgentLog, SetLight
 from itc.config import ItcConfig
 from itc.controller import Controller
 from itc.view import ItcView
 
 ITC_ID = "itc"
-NS_PER_S = 1_000_000_000
 
 
 class ItcAgent:
@@ -22,7 +22,7 @@ class ItcAgent:
         self.jmap = jmap
         self.controller = controller
         self.radio = Radio(ITC_ID, "rsu")
-        self.view = ItcView(view_timeout_ns=round(config.view_timeout_s * NS_PER_S))
+        self.view = ItcView(view_timeout_ns=s_to_ns(config.view_timeout_s))
         self._xy = (jmap.center_x_m, jmap.center_y_m)
         self._heard: int | None = None
         self._shown_light: str | None = None

@@ -22,17 +22,14 @@ from comms.frames import Beacon, EvAck, Frame, SignalState
 from comms.junction_map import JunctionMap
 from comms.radio import Radio
 from comms.signal_groups import approach_state
+from comms.units import NS_PER_S, s_to_ns
 from itc.config import EtlsaConfig, ItcConfig
 from itc.controller import Decision, register
 from itc.signals import AXES, axis_state
 from itc.view import ItcView
 
-NS_PER_S = 1_000_000_000
 HALT_MPS = 0.1  # SUMO's waiting threshold: a vehicle slower than this is waiting
 
-
-def _ns(seconds: float) -> int:
-    return round(seconds * NS_PER_S)
 
 
 @dataclass
@@ -147,12 +144,12 @@ class EtlsaController:
         self._greens = {axis: axis_state(jmap, axis, "G") for axis in self.axes}
         self._greens |= {ap.edge_id: approach_state(jmap, ap.edge_id) for ap in jmap.approaches}
         self._keys = tuple(self._greens)
-        self.spat_every_ns = _ns(config.spat_interval_s)
+        self.spat_every_ns = s_to_ns(config.spat_interval_s)
         self.key = self.axes[0]
         self.color = "G"
         self.next_key = self.key
         self.started_ns = 0
-        self.ends_ns = _ns(self.cfg.g_min_s)
+        self.ends_ns = s_to_ns(self.cfg.g_min_s)
         self._waits: dict[str, _Wait] = {}
         self.evs: dict[str, _Ev] = {}
         self._passed_evs: set[str] = set()
@@ -219,7 +216,7 @@ class EtlsaController:
         for ev in list(self.evs.values()):
             unheard = ev.ev_id not in view.vehicles and ev.ev_id not in view.ev_requests
             held_too_long = (ev.served_from_ns is not None
-                             and t - ev.served_from_ns > _ns(self.cfg.ev_hold_max_s))
+                             and t - ev.served_from_ns > s_to_ns(self.cfg.ev_hold_max_s))
             if unheard or held_too_long:
                 self._ev_passed(ev.ev_id)
 
@@ -256,14 +253,14 @@ class EtlsaController:
             if axis == self.key:
                 if reason == "demand":  # serve what came meanwhile, no new start-up loss
                     more_s = cfg.sat_headway_s * demands[axis].to_serve
-                    self.ends_ns = t + max(_ns(min(more_s, cfg.g_max_s - elapsed_s)),
+                    self.ends_ns = t + max(s_to_ns(min(more_s, cfg.g_max_s - elapsed_s)),
                                            self.step_ns)
                 return None
             return self._to_yellow(t, axis, {"reason": reason, **_scores(demands)})
         if t < self.ends_ns:
             return None
         if self.color == "y" and cfg.all_red_s > 0:
-            self.color, self.started_ns, self.ends_ns = "r", t, t + _ns(cfg.all_red_s)
+            self.color, self.started_ns, self.ends_ns = "r", t, t + s_to_ns(cfg.all_red_s)
             return {"reason": "clearance"}
         if ev is not None and ev.edge != self.next_key:  # an EV came during the change
             return self._to_yellow(t, ev.edge, {"reason": "ev", "ev": ev.ev_id}, self.next_key)
@@ -271,7 +268,7 @@ class EtlsaController:
         to_serve = demands[self.next_key].to_serve if self.next_key in demands else 0
         green_s = green_time_s(cfg, to_serve)
         self.key, self.color = self.next_key, "G"
-        self.started_ns, self.ends_ns = t, t + _ns(green_s)
+        self.started_ns, self.ends_ns = t, t + s_to_ns(green_s)
         return {"reason": "ev" if ev is not None else "green", "green_s": green_s,
                 **_scores(demands)}
 
@@ -280,7 +277,7 @@ class EtlsaController:
         """Start the change from the green of `from_key` (default: the current one)."""
         self.key = from_key or self.key
         self.color, self.next_key = "y", next_key
-        self.started_ns, self.ends_ns = t, t + _ns(self.cfg.yellow_s)
+        self.started_ns, self.ends_ns = t, t + s_to_ns(self.cfg.yellow_s)
         return {**why, "next": next_key}
 
     @property

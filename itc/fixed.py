@@ -11,12 +11,11 @@ from dataclasses import dataclass
 from comms.frames import SignalState
 from comms.junction_map import JunctionMap
 from comms.radio import Radio
+from comms.units import s_to_ns
 from itc.config import ItcConfig
 from itc.controller import Decision, register
 from itc.signals import AXES, axis_state
 from itc.view import ItcView
-
-NS_PER_S = 1_000_000_000
 
 
 @dataclass(frozen=True)
@@ -37,15 +36,15 @@ class FixedTimeController:
         self.intervals: list[Interval] = []
         for axis in AXES:
             self.intervals += [
-                Interval(axis_state(jmap, axis, "G"), round(plan.green_s * NS_PER_S)),
-                Interval(axis_state(jmap, axis, "y"), round(plan.yellow_s * NS_PER_S)),
+                Interval(axis_state(jmap, axis, "G"), s_to_ns(plan.green_s)),
+                Interval(axis_state(jmap, axis, "y"), s_to_ns(plan.yellow_s)),
             ]
             if plan.all_red_s > 0:
                 self.intervals.append(
-                    Interval(axis_state(jmap, None, "r"), round(plan.all_red_s * NS_PER_S))
+                    Interval(axis_state(jmap, None, "r"), s_to_ns(plan.all_red_s))
                 )
         self.cycle_ns = sum(i.duration_ns for i in self.intervals)
-        self.spat_every_ns = round(config.spat_interval_s * NS_PER_S)
+        self.spat_every_ns = s_to_ns(config.spat_interval_s)
         self._shown: int | None = None
         self._last_spat_ns: int | None = None
 

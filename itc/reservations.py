@@ -21,9 +21,8 @@ from dataclasses import dataclass, field
 
 from comms.junction_map import JunctionMap
 from comms.kinematics import time_to_cover
+from comms.units import s_to_ns
 from itc.conflicts import Zone, conflict_zones
-
-NS_PER_S = 1_000_000_000
 
 
 @dataclass(frozen=True)
@@ -83,8 +82,8 @@ class ReservationTable:
         enter_s = max(zone[0] - m.margin_m, 0.0) / m.cap_mps
         exit_m = zone[1] + m.vehicle_length_m + m.margin_m
         exit_s = time_to_cover(exit_m, slot.slow_mps, m.accel_mps2, self._caps[slot.movement])
-        return (slot.arrive_ns + round(enter_s * NS_PER_S),
-                slot.last_arrive_ns + m.late_ns + round(exit_s * NS_PER_S))
+        return (slot.arrive_ns + s_to_ns(enter_s),
+                slot.last_arrive_ns + m.late_ns + s_to_ns(exit_s))
 
     def shift_needed(self, slot: Slot, other: Slot) -> int:
         """How much later `slot` must be to clear `other`; 0 when they do not conflict."""

@@ -27,6 +27,7 @@ from comms import kinematics as kin
 from comms.frames import EvAck, Frame, Reservation
 from comms.junction_map import JunctionMap
 from comms.radio import Radio
+from comms.units import NS_PER_S, ns_to_s, s_to_ns
 from itc.config import ItcConfig
 from itc.controller import Decision, register
 from itc.platoons import Platoon, PlatoonBook, Track
@@ -34,7 +35,6 @@ from itc.reservations import Motion, ReservationTable, Slot
 from itc.signals import link_count
 from itc.view import ItcView
 
-NS_PER_S = 1_000_000_000
 _EPS_S = 0.1  # smallest time-to-arrival used to derive a speed
 _MOVE_EARLIER_S = 0.5  # an EV slot is moved earlier only for a gain of at least this
 # An EV path waiting for its slot has an ideal that slides with the clock (a stopped
@@ -48,12 +48,6 @@ _VEHICLE_LENGTH_M = 5.0  # assumed when the crossed vehicle's beacon is no longe
 _MIN_GAP_M = 2.5  # SUMO's standstill gap: with the length, the spacing of platoon members
 
 
-def _s(ns: int) -> float:
-    return ns / NS_PER_S
-
-
-def _ns(s: float) -> int:
-    return round(s * NS_PER_S)
 
 
 @dataclass
@@ -70,9 +64,9 @@ class VtlEvController:
         self.jmap = jmap
         self.cfg = config
         self.book = PlatoonBook(config.max_platoon_size, config.merge_gap_m, config.split_gap_m)
-        self.table = ReservationTable(jmap, _ns(config.clearance_buffer_s), Motion(
+        self.table = ReservationTable(jmap, s_to_ns(config.clearance_buffer_s), Motion(
             cap_mps=config.plan_max_speed_mps, accel_mps2=config.plan_accel_mps2,
-            late_ns=_ns(config.late_tolerance_s), vehicle_length_m=_VEHICLE_LENGTH_M,
+            late_ns=s_to_ns(config.late_tolerance_s), vehicle_length_m=_VEHICLE_LENGTH_M,
             margin_m=config.zone_margin_m))
         self._by_lane = {(m.from_lane, m.to_edge): m.index for m in jmap.movements}
         # The member headway of each movement at its speed (a turn's is lower: table.cap_of):
@@ -160,7 +154,7 @@ class VtlEvController:
             # Unheard that long, it is gone unseen (its clear lost). One still heard on its
             # approach keeps its priority however long it queues: ending it would re-plan
             # its platoon as an ordinary one, behind the whole table.
-            timed_out = t - ev.heard_ns > _ns(self.cfg.ev_timeout_s)
+            timed_out = t - ev.heard_ns > s_to_ns(self.cfg.ev_timeout_s)
             if left or timed_out:
                 ended.add(ev_id)
         for ev_id in ended:
@@ -214,7 +208,7 @@ class VtlEvController:
         path_m = self.jmap.movements[slot.movement].length_m + _VEHICLE_LENGTH_M
         through_s = kin.time_to_cover(path_m, 0.0, cfg.plan_accel_mps2,
                                       self.table.cap_of(slot.movement))
-        end = min(slot.clear_ns, t_ns + _ns(through_s))
+        end = min(slot.clear_ns, t_ns + s_to_ns(through_s))
         return replace(slot, arrive_ns=min(slot.arrive_ns, t_ns), clear_ns=max(end, t_ns))
 
     def _merged_into(self, members: list[str]) -> str | None:
@@ -239,7 +233,7 @@ class VtlEvController:
         """Platoons whose leader did not cross within the late tolerance of its slot, or
         will not (held up on its way, say) while it can still stop: they are re-planned
         now, not once the time has passed and the leader may be too close to stop."""
-        late = _ns(self.cfg.late_tolerance_s)
+        late = s_to_ns(self.cfg.late_tolerance_s)
         missed = set()
         for pid, platoon in self.book.platoons.items():
             slot = self.table.current.get(pid)
@@ -265,7 +259,7 @@ class VtlEvController:
         it is past it, or even full acceleration from its state now would not make it."""
         cfg = self.cfg
         reach = self._reach_s(track)
-        return t_ns + _ns(reach) > due_ns + _ns(cfg.late_tolerance_s)
+        return t_ns + s_to_ns(reach) > due_ns + s_to_ns(cfg.late_tolerance_s)
 
     def _late_and_can_stop(self, track: Track, slot: Slot, t_ns: int) -> bool:
         """The member will miss its own time in the slot, and it can still stop before the
@@ -315,7 +309,7 @@ class VtlEvController:
                         or not self._late(tr, slot.member_time_ns(vid), t_ns)):
                     continue
                 reach = self._reach_s(tr)
-                at_line = t_ns + _ns(reach)
+                at_line = t_ns + s_to_ns(reach)
                 slow = min(grown.slow_mps, tr.speed_mps)
                 path_m = self.jmap.movements[slot.movement].length_m + tr.length_m
                 cross_s = kin.time_to_cover(path_m, slow, cfg.plan_accel_mps2,
@@ -323,7 +317,7 @@ class VtlEvController:
                 grown = replace(grown, last_arrive_ns=max(grown.last_arrive_ns, at_line),
                                 slow_mps=slow, clear_ns=max(
                                     grown.clear_ns,
-                                    at_line + _ns(cfg.late_tolerance_s + cross_s)))
+                                    at_line + s_to_ns(cfg.late_tolerance_s + cross_s)))
             if grown != slot:
                 self.table.current[pid] = grown
 
@@ -336,7 +330,7 @@ class VtlEvController:
             tr = tracks[vid]
             reach = self._reach_s(tr)
             earliest_s = max(earliest_s, reach + cfg.plan_slack_s - j * h)
-        start = t_ns + _ns(earliest_s)
+        start = t_ns + s_to_ns(earliest_s)
         ahead = self.book.lane_predecessor(platoon, tracks)
         if ahead is not None:
             slot = self.table.current.get(ahead.platoon_id)
@@ -346,14 +340,14 @@ class VtlEvController:
 
     def _lane_gap_ns(self, platoon: Platoon, ahead: Slot) -> int:
         """Least time between the last of the platoon ahead on the lane and this leader."""
-        return _ns(max(self._headway[platoon.movement], self._headway[ahead.movement]))
+        return s_to_ns(max(self._headway[platoon.movement], self._headway[ahead.movement]))
 
     def _make_slot(self, platoon: Platoon, members: list[str], tracks: dict[str, Track],
                    arrive_ns: int, t_ns: int) -> Slot:
         """The slot of `members` with the leader at the line at arrive_ns (revision unset)."""
         cfg = self.cfg
         cap = self.table.cap_of(platoon.movement)
-        h_ns = _ns(self._headway[platoon.movement])
+        h_ns = s_to_ns(self._headway[platoon.movement])
         last_ns = arrive_ns + (len(members) - 1) * h_ns
         last = tracks[members[-1]]
         # Never early, a member reaches the line at no less than its floor (kinematics):
@@ -363,7 +357,7 @@ class VtlEvController:
                    for v in members)
         path_m = self.jmap.movements[platoon.movement].length_m + last.length_m
         cross_s = kin.time_to_cover(path_m, slow, cfg.plan_accel_mps2, cap)
-        clear_ns = last_ns + _ns(cfg.late_tolerance_s + cross_s)
+        clear_ns = last_ns + s_to_ns(cfg.late_tolerance_s + cross_s)
         return Slot(platoon.movement, arrive_ns, last_ns, clear_ns, h_ns, -1,
                     tuple(members), slow)
 
@@ -391,7 +385,7 @@ class VtlEvController:
         """The slot for `members` with the leader at arrive_ns, if it is still feasible:
         every member can reach its time, lane order holds, no conflicting block overlaps."""
         cfg = self.cfg
-        h_ns = _ns(self._headway[platoon.movement])
+        h_ns = s_to_ns(self._headway[platoon.movement])
         held = self.table.current.get(platoon.platoon_id)
         for j, vid in enumerate(members):
             tr = tracks[vid]
@@ -401,7 +395,7 @@ class VtlEvController:
                 # its time to go): it keeps a time no earlier while it is not late for it.
                 if self._late(tr, own_ns, t_ns):
                     return None
-            elif t_ns + _ns(self._reach_s(tr) + cfg.plan_slack_s) > own_ns:
+            elif t_ns + s_to_ns(self._reach_s(tr) + cfg.plan_slack_s) > own_ns:
                 return None
         ahead = self.book.lane_predecessor(platoon, tracks)
         ahead_slot = self.table.current.get(ahead.platoon_id) if ahead is not None else None
@@ -463,7 +457,7 @@ class VtlEvController:
         ideal: list[Slot] = []
         for p in ev_path:
             ideal.append(self._find_slot(p, tracks, t_ns, ideal, yielding))
-        margin = _ns(_YIELD_MARGIN_S)
+        margin = s_to_ns(_YIELD_MARGIN_S)
         ideal_kept = [replace(s, last_arrive_ns=s.last_arrive_ns + margin,
                               clear_ns=s.clear_ns + margin) for s in ideal]
         # 2. The others: new, changed, missed, or in the way of an EV path.
@@ -484,7 +478,7 @@ class VtlEvController:
             slot = current.get(p.platoon_id)
             best = self._find_slot(p, tracks, t_ns, [])
             if (slot is None or p.platoon_id in missed
-                    or best.arrive_ns < slot.arrive_ns - _ns(_MOVE_EARLIER_S)):
+                    or best.arrive_ns < slot.arrive_ns - s_to_ns(_MOVE_EARLIER_S)):
                 self._grant(p, best)
             elif p.changed:
                 self._replan(p, tracks, t_ns, [], keep_time=True)
@@ -510,7 +504,7 @@ class VtlEvController:
             if tr is None:
                 continue
             latest_s = kin.latest_arrival(tr.dist_m, tr.speed_mps, decel)
-            if slot.arrive_ns + j * slot.headway_ns > t_ns + _ns(min(latest_s, 1e6)):
+            if slot.arrive_ns + j * slot.headway_ns > t_ns + s_to_ns(min(latest_s, 1e6)):
                 return False
         return True
 
@@ -525,7 +519,7 @@ class VtlEvController:
     def _announce(self, tracks: dict[str, Track], radio: Radio, xy: tuple[float, float],
                   t_ns: int) -> list[Frame]:
         frames: list[Frame] = []
-        refresh = _ns(self.cfg.reservation_refresh_s)
+        refresh = s_to_ns(self.cfg.reservation_refresh_s)
         for pid in sorted(self.book.platoons):
             platoon = self.book.platoons[pid]
             slot = self.table.current.get(pid)
@@ -538,14 +532,14 @@ class VtlEvController:
                 continue
             self._last_sent[pid] = (slot.revision, t_ns)
             leader = tracks[platoon.leader]
-            to_go_s = max(_s(slot.arrive_ns - t_ns), _EPS_S)
+            to_go_s = max(ns_to_s(slot.arrive_ns - t_ns), _EPS_S)
             frames.append(radio.frame(
                 Reservation, t_ns, xy, dest=slot.members,
                 platoon_id=pid, arrive_t_ns=slot.arrive_ns, clear_t_ns=slot.clear_ns,
                 target_speed_mps=min(leader.dist_m / to_go_s, self.cfg.plan_max_speed_mps),
-                valid_until_ns=slot.clear_ns + _ns(self.cfg.late_tolerance_s),
+                valid_until_ns=slot.clear_ns + s_to_ns(self.cfg.late_tolerance_s),
                 revision=slot.revision, headway_ns=slot.headway_ns,
-                late_tolerance_ns=_ns(self.cfg.late_tolerance_s),
+                late_tolerance_ns=s_to_ns(self.cfg.late_tolerance_s),
                 min_line_speed_mps=slot.slow_mps,
             ))
         return frames

@@ -19,8 +19,9 @@ from dataclasses import dataclass, field
 
 import msgspec
 
+from comms.units import NS_PER_S
 from logs import records as r
-from logs.metrics import HALT_SPEED_MPS, NS_PER_S
+from logs.metrics import HALT_SPEED_MPS
 
 PLACES = ("beyond_zone", "zone", "junction", "elsewhere")
 

@@ -51,10 +51,10 @@ from typing import Any
 
 import msgspec
 
+from comms.units import NS_PER_S, s_to_ns
 from logs import records as r
 
 HALT_SPEED_MPS = 0.1  # SUMO's waiting-time threshold
-NS_PER_S = 1_000_000_000
 QUEUE_SAMPLE_NS = NS_PER_S  # the queue is sampled once per simulated second
 
 SUMMARY_KEYS = (
@@ -150,7 +150,7 @@ class Metrics:
         self.setup = rec
         end = 0
         for duration_s in rec.segments_s:
-            end += round(duration_s * NS_PER_S)
+            end += s_to_ns(duration_s)
             self._segment_end_ns.append(end)
         self._buckets = [_Bucket() for _ in rec.segments_s]
 
@@ -163,7 +163,7 @@ class Metrics:
             # A vehicle belongs to the segment of its departure time, the demand it is part
             # of, even when it could enter only later (older logs: when it entered). It was
             # inserted in the step that ends at t_ns, at that step's start.
-            due_ns = (t_ns - self.setup.step_ns - round(delays[i] * NS_PER_S) if delays
+            due_ns = (t_ns - self.setup.step_ns - s_to_ns(delays[i]) if delays
                       else t_ns)
             seg = self._segment_of(due_ns)
             self._vehicles[spawn.vehicle_id] = _Vehicle(
@@ -260,7 +260,7 @@ class Metrics:
         self._not_entered = rec
         for is_ev, waited_s in zip((t == "ev" for t in rec.station_type), rec.waited_s,
                                    strict=True):
-            for bucket in self._targets(t_ns - round(waited_s * NS_PER_S)):  # when it was due
+            for bucket in self._targets(t_ns - s_to_ns(waited_s)):  # when it was due
                 bucket.never_entered += 1
                 (bucket.totals_ev if is_ev else bucket.totals_nonev).append(waited_s)
 

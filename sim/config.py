@@ -19,6 +19,7 @@ import msgspec
 
 from agents.vehicle import VehicleAgentConfig
 from comms.channel import ChannelConfig
+from comms.units import s_to_ns
 from itc.config import ItcConfig
 from itc.controller import controller_names
 from sim.profiles import PROFILES, VolumeProfile, get_profile, with_volumes
@@ -192,7 +193,7 @@ class RunConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
 
     @property
     def step_ns(self) -> int:
-        return round(self.step_s * 1e9)
+        return s_to_ns(self.step_s)
 
     def to_dict(self) -> dict[str, Any]:
         return msgspec.to_builtins(self)

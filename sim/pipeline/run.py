@@ -30,9 +30,10 @@ from comms.frames import Frame
 from comms.keys import RunKeys
 from comms.medium import REASONS, Medium, StepRadioLog, copy_columns
 from comms.session import open_session, run_socket_endpoint
+from comms.units import NS_PER_S, s_to_ns
 from itc.agent import ITC_ID
 from logs import records as rec
-from logs.metrics import NS_PER_S, Metrics
+from logs.metrics import Metrics
 from logs.recorder import Recorder
 from sim.config import RunConfig
 from sim.pipeline.hosts import (
@@ -210,9 +211,9 @@ class Run:
         cfg = self.cfg
         medium = Medium(ChannelModel(cfg.channel, cfg.seed), cfg.step_ns)
         roster = _Roster(vehicle_host_names(cfg))
-        profile_end_ns = round(self.profile.duration_s * NS_PER_S)
-        end_ns = profile_end_ns + round(cfg.drain_s * NS_PER_S)
-        segment_ends = [round(e * NS_PER_S) for e in self._segment_ends()]
+        profile_end_ns = s_to_ns(self.profile.duration_s)
+        end_ns = profile_end_ns + s_to_ns(cfg.drain_s)
+        segment_ends = [s_to_ns(e) for e in self._segment_ends()]
         next_segment = 0
         last_report = 0.0
         while True:

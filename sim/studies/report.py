@@ -24,6 +24,7 @@ from mcap.exceptions import McapError
 from mcap.records import Channel, Message
 from mcap.stream_reader import StreamReader
 
+from comms.units import NS_PER_S
 from sim.config import RunConfig
 from sim.pipeline.run import MCAP_FILE
 from sim.studies.sweep import RESULTS_CSV, RESULTS_PARQUET
@@ -32,7 +33,6 @@ REPORT_FILE = "report.md"
 TABLE_FILE = "table.csv"
 QUEUE_FIGURE = "queue_over_time.png"
 VOLUME = "pcu_per_lane_h"
-NS_PER_S = 1_000_000_000
 QUEUE_SAMPLE_NS = NS_PER_S  # as logs.metrics: the queue is sampled each simulated second
 CONFIG_FIELDS = frozenset(f.name for f in msgspec.structs.fields(RunConfig))
 # Student's t, two-sided 95 %, by degrees of freedom; beyond the table the normal 1.96.

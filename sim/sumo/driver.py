@@ -16,6 +16,7 @@ import libsumo
 import sumolib
 
 from comms.junction_map import JunctionMap
+from comms.units import s_to_ns
 from comms.wire import (
     AnyCommand,
     SetLaneChangeMode,
@@ -104,7 +105,7 @@ class SumoDriver:
         if additional_files:
             self.command += ["--additional-files", ",".join(str(p) for p in additional_files)]
         self._tls_program = (jmap.tls_id, tls_program) if tls_program else None
-        self.step_ns = round(step_s * 1e9)
+        self.step_ns = s_to_ns(step_s)
         self._station_type_of: dict[str, str] = {}  # SUMO type id -> station type
         self._lane_length_m = {
             lane: a.length_m for a in jmap.approaches for lane in a.lane_ids
