@@ -3,7 +3,10 @@
 On tick k it removes the agents whose vehicles arrived, creates agents for the
 vehicles that departed, hands each agent its inbox and its own ground truth,
 runs the agents in id order, and answers with everything they transmitted and
-commanded. The host is the same code in one process or in many.
+commanded, and with the listen sets that changed (a new agent's first one included).
+Who is on the air is not the host's to say: the driver knows it from the simulation
+(vehicles) and the scenario (road-side units). The host is the same code in one
+process or in many.
 """
 
 from __future__ import annotations
@@ -13,9 +16,9 @@ from collections import defaultdict
 from collections.abc import Callable, Iterable
 
 from comms.agent import Agent, StepInput
-from comms.clock import HostClock
 from comms.frames import Frame
-from comms.wire import AgentLog, AnyCommand, Done, Joined, Listening, Spawn, Tick, pack_frames
+from comms.wire import AgentLog, AnyCommand, Done, Listening, Spawn, Tick, pack_frames
+from comms.zenoh_transport import HostClock
 
 log = logging.getLogger(__name__)
 
@@ -31,28 +34,22 @@ class AgentHost:
     ) -> None:
         self.name = name
         self._make_agent = make_agent
-        self._agents: dict[str, Agent] = {}
-        self._pending_joins: list[Agent] = list(fixed_agents)
+        self._agents: dict[str, Agent] = {a.agent_id: a for a in fixed_agents}
         self._listens: dict[str, tuple[str, ...]] = {}  # what the air was last told
-        for agent in self._pending_joins:
-            self._agents[agent.agent_id] = agent
 
     @property
     def agents(self) -> dict[str, Agent]:
         return self._agents
 
     def handle(self, tick: Tick) -> Done:
-        left = [vid for vid in tick.removed if self._agents.pop(vid, None) is not None]
-        for vid in left:
-            self._listens.pop(vid, None)
-        joining = self._pending_joins
-        self._pending_joins = []
+        for vid in tick.removed:
+            if self._agents.pop(vid, None) is not None:
+                self._listens.pop(vid, None)
         for spawn in tick.spawned:
             if self._make_agent is None:
                 raise RuntimeError(f"host {self.name} hosts no vehicles but got {spawn.vehicle_id}")
             agent = self._make_agent(spawn, tick.k)
             self._agents[agent.agent_id] = agent
-            joining.append(agent)
         inbox: dict[str, list[Frame]] = defaultdict(list)
         for delivery in tick.deliveries:
             for receiver in delivery.to:
@@ -69,35 +66,22 @@ class AgentHost:
             frames.extend(out.frames)
             commands.extend(out.commands)
             logs.extend(out.logs)
-        listening = self._listen_changes(joining)
-        joined = tuple(
-            Joined(
-                agent_id=a.agent_id,
-                listens=tuple(a.listens),
-                fixed_x_m=a.fixed_xy[0] if a.fixed_xy else None,
-                fixed_y_m=a.fixed_xy[1] if a.fixed_xy else None,
-            )
-            for a in joining
-        )
         return Done(
             host=self.name,
             k=tick.k,
             frames=pack_frames(frames),  # type: ignore[arg-type]
             commands=tuple(commands),
-            joined=joined,
-            listening=listening,
-            left=tuple(left),
+            listening=self._listen_changes(),
             logs=tuple(logs),
         )
 
-    def _listen_changes(self, joining: list[Agent]) -> tuple[Listening, ...]:
-        """Agents whose listen set changed in this step (a joining agent's is in its Joined)."""
-        for agent in joining:
-            self._listens[agent.agent_id] = tuple(agent.listens)
+    def _listen_changes(self) -> tuple[Listening, ...]:
+        """Agents whose listen set changed in this step; a new agent's first set is a
+        change from listening to nothing."""
         changed = []
         for agent_id in sorted(self._agents):
             listens = self._agents[agent_id].listens
-            if listens != self._listens[agent_id]:
+            if tuple(listens) != self._listens.get(agent_id, ()):
                 self._listens[agent_id] = tuple(listens)
                 changed.append(Listening(agent_id=agent_id, listens=tuple(listens)))
         return tuple(changed)

@@ -34,6 +34,11 @@ class RunKeys:
         return f"{self.prefix}/ready/*"
 
     @property
+    def setup(self) -> str:
+        """Where the driver answers queries for the run's public set-up (docs/wire.md)."""
+        return f"{self.prefix}/setup"
+
+    @property
     def everything(self) -> str:
         return f"{self.prefix}/**"
 

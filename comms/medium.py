@@ -1,19 +1,24 @@
 """The air: one medium per run, inside the driver process.
 
-Hosts hand it the frames their agents transmitted in step k; it decides every
-(frame, receiver) fate with the channel model, using the ground-truth positions
-of sender and receivers at send time, and keeps the surviving copies until the
-first step whose time is >= their arrival time (never before step k+1). Because
-every fate is keyed and everything is sorted, the outcome does not depend on how
-agents are spread over hosts or processes.
+Who is on the air is said by the run alone (`join` when a vehicle departs or a
+road-side unit is set up, `leave` when a vehicle arrives), from the simulation and
+the scenario; hosts only say what their agents listen to (`listen`). Hosts hand it the
+frames their agents transmitted in step k; it decides every (frame, receiver) fate
+with the channel model, using the ground-truth positions of sender and receivers at
+send time (a road-side unit's from the scenario), never the position a frame's header
+claims: that is the frame's content, which a sender may get wrong or forge. It keeps
+the surviving copies until the first step whose time is >= their arrival time (never
+before step k+1). Because every fate is keyed and everything is sorted, the outcome
+does not depend on how agents are spread over hosts or processes.
 
 A receiver is whoever listens to the frame's topic when the frame is sent: an
-agent says which topics it listens to when it joins and whenever that changes
-(`listen`), so a copy is decided, kept and recorded only for current listeners.
-A topic is a frame type name (`Beacon`: every such frame) or a frame type and a
-sender's station type (`Beacon:ev`: only the EVs' beacons). A copy already on its
-way is delivered even if its receiver stops listening. A fate is keyed by (sender,
-seq, receiver) alone, so who else listens never changes the fate of a copy.
+agent listens to nothing until its host says which topics it listens to, and says
+so again whenever that changes (`listen`), so a copy is decided, kept and recorded
+only for current listeners. A topic is a frame type name (`Beacon`: every such frame)
+or a frame type and a sender's station type (`Beacon:ev`: only the EVs' beacons). A
+copy already on its way is delivered even if its receiver stops listening. A fate is
+keyed by (sender, seq, receiver) alone, so who else listens never changes the fate of
+a copy.
 
 Copies are kept in columns (numpy arrays of frame index, receiver, arrival time),
 never as one Python object each: a step can hold many thousands of them.
@@ -162,9 +167,11 @@ class Medium:
         self,
         agent_id: str,
         host: str,
-        listens: tuple[str, ...],
+        listens: tuple[str, ...] = (),
         fixed_xy: tuple[float, float] | None = None,
     ) -> None:
+        """On the air from now on, hosted by `host`; fixed_xy for a road-side unit (from
+        the scenario), None for a vehicle (its position comes with each step's truth)."""
         serial = self._serial_of.setdefault(agent_id, len(self._ids))
         if serial == len(self._ids):
             self._ids.append(agent_id)
@@ -173,12 +180,19 @@ class Medium:
         )
         self._by_type.clear()
 
-    def listen(self, agent_id: str, listens: tuple[str, ...]) -> None:
-        """From now on the agent receives these frame types (its copies in flight still arrive)."""
+    def listen(self, agent_id: str, listens: tuple[str, ...]) -> bool:
+        """From now on the agent receives these frame types (its copies in flight still
+        arrive); False if it is not on the air."""
         listener = self._listeners.get(agent_id)
-        if listener is not None and listener.listens != frozenset(listens):
+        if listener is None:
+            return False
+        if listener.listens != frozenset(listens):
             listener.listens = frozenset(listens)
             self._by_type.clear()
+        return True
+
+    def is_member(self, agent_id: str) -> bool:
+        return agent_id in self._listeners
 
     def leave(self, agent_id: str) -> None:
         if self._listeners.pop(agent_id, None) is not None:
@@ -202,7 +216,8 @@ class Medium:
         positions: dict[str, tuple[float, float]],
         log: StepRadioLog,
     ) -> None:
-        """Decide the fates of the frames sent in step k; positions are at t_k."""
+        """Decide the fates of the frames sent in step k: positions are the vehicles' at
+        t_k (ground truth); every sender must be on the air."""
         frames = sorted(frames, key=lambda f: (f.sender_id, f.seq))
         by_type: dict[str, list[Frame]] = defaultdict(list)
         for frame in frames:
@@ -232,7 +247,8 @@ class Medium:
         sender_hash = np.fromiter((id_hash(f.sender_id) for f in frames), np.uint64, len(frames))
         seq = np.fromiter((f.seq for f in frames), np.uint64, len(frames))
         send_t = np.fromiter((f.send_t_ns for f in frames), np.int64, len(frames))
-        tx_xy = np.array([(f.pos_x_m, f.pos_y_m) for f in frames], dtype=np.float64)
+        tx_xy = np.array([self._position(f.sender_id, positions) for f in frames],
+                         dtype=np.float64)
         rx_hash = np.fromiter((lst.hash for lst, _ in listeners), np.uint64, len(listeners))
         rx_xy = np.array([xy for _, xy in listeners], dtype=np.float64)
         fates = self.model.fates(
@@ -261,6 +277,18 @@ class Medium:
             rows = due_step == step
             self._pending[step].append(
                 _InFlight(frames, frame_i[rows], receiver[rows], arrival[rows]))
+
+    def _position(self, sender_id: str, positions: dict[str, tuple[float, float]],
+                  ) -> tuple[float, float]:
+        """Where a sender really is: a road-side unit's place, a vehicle's ground truth."""
+        member = self._listeners.get(sender_id)
+        if member is not None and member.fixed_xy is not None:
+            return member.fixed_xy
+        xy = positions.get(sender_id)
+        if xy is None:
+            raise ValueError(f"a frame from {sender_id}, which has no position on the air "
+                             "(not a member, or no ground truth this step)")
+        return xy
 
     # -- delivery ---------------------------------------------------------------
     def due(self, k: int, log: StepRadioLog) -> dict[str, list[Delivery]]:

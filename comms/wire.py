@@ -15,8 +15,10 @@ import msgspec
 
 from comms.frames import AnyFrame, StationType
 
-# 2: Done.listening (listen sets that change during a run); 3: the SetLaneChangeMode command
-PROTOCOL_VERSION = 3
+# 2: Done.listening (listen sets that change during a run); 3: the SetLaneChangeMode command;
+# 4: no Done.joined or Done.left (who is on the air comes from the simulation and the
+# scenario; a host only says what its agents listen to, a new agent's first set included)
+PROTOCOL_VERSION = 4
 
 
 class VehicleState(msgspec.Struct, frozen=True, array_like=True):
@@ -97,20 +99,11 @@ class SetLight(msgspec.Struct, frozen=True, kw_only=True, tag=True):
 AnyCommand = Union[SetSpeed, SetSpeedMode, SetLaneChangeMode, SetLight]  # noqa: UP007
 
 
-class Joined(msgspec.Struct, frozen=True, kw_only=True):
-    """An agent's radio came up: the topics it listens to, where it stands if fixed.
+class Listening(msgspec.Struct, frozen=True, kw_only=True):
+    """An agent's radio now listens to these topics (from this step's frames on).
 
     A topic is a frame type name (`Beacon`) or a frame type narrowed to the senders of
-    one station type (`Beacon:ev`)."""
-
-    agent_id: str
-    listens: tuple[str, ...]
-    fixed_x_m: float | None = None  # road-side units have a fixed position
-    fixed_y_m: float | None = None
-
-
-class Listening(msgspec.Struct, frozen=True, kw_only=True):
-    """An agent's radio now listens to these topics (from this step's frames on)."""
+    one station type (`Beacon:ev`). A new agent listens to nothing until its host says."""
 
     agent_id: str
     listens: tuple[str, ...]
@@ -136,9 +129,7 @@ class Done(msgspec.Struct, frozen=True, kw_only=True):
     k: int
     frames: msgspec.Raw = msgspec.Raw(b"[]")
     commands: tuple[AnyCommand, ...] = ()
-    joined: tuple[Joined, ...] = ()
     listening: tuple[Listening, ...] = ()  # agents whose listen set changed in this step
-    left: tuple[str, ...] = ()
     logs: tuple[AgentLog, ...] = ()
 
 

@@ -11,13 +11,12 @@ from __future__ import annotations
 from comms.junction_map import JunctionMap
 from comms.radio import Radio
 from itc.config import ItcConfig
-from itc.controller import Decision, register
+from itc.controller import Decision
 from itc.view import ItcView
 
 NAME = "actuated"
 
 
-@register(NAME)
 class SumoActuated:
     name = NAME
 

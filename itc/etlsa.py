@@ -24,7 +24,7 @@ from comms.radio import Radio
 from comms.signal_groups import approach_state
 from comms.units import NS_PER_S, s_to_ns
 from itc.config import EtlsaConfig, ItcConfig
-from itc.controller import Decision, register
+from itc.controller import Decision
 from itc.signals import AXES, axis_state
 from itc.view import ItcView
 
@@ -123,7 +123,6 @@ def transition_states(old: str, new: str) -> tuple[str, str]:
     return "".join(yellow), "".join(all_red)
 
 
-@register("etlsa")
 class EtlsaController:
     """The light is a green `key` (a phase "NS"/"EW", or one approach's edge for an EV),
     then yellow and all-red towards `next_key`."""

@@ -13,7 +13,7 @@ from comms.junction_map import JunctionMap
 from comms.radio import Radio
 from comms.units import s_to_ns
 from itc.config import ItcConfig
-from itc.controller import Decision, register
+from itc.controller import Decision
 from itc.signals import AXES, axis_state
 from itc.view import ItcView
 
@@ -24,7 +24,6 @@ class Interval:
     duration_ns: int
 
 
-@register("fixed")
 class FixedTimeController:
     name = "fixed"
 

@@ -29,7 +29,7 @@ from comms.junction_map import JunctionMap
 from comms.radio import Radio
 from comms.units import NS_PER_S, ns_to_s, s_to_ns
 from itc.config import ItcConfig
-from itc.controller import Decision, register
+from itc.controller import Decision
 from itc.platoons import Platoon, PlatoonBook, Track
 from itc.reservations import Motion, ReservationTable, Slot
 from itc.signals import link_count
@@ -56,7 +56,6 @@ class _Ev:
     seen_on_approach: bool = False
 
 
-@register("vtl-ev")
 class VtlEvController:
     name = "vtl-ev"
 

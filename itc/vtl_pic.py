@@ -13,28 +13,8 @@ from __future__ import annotations
 from comms.agent import StepInput, StepOutput
 from comms.frames import SignalState
 from comms.junction_map import JunctionMap
-from comms.radio import Radio
 from comms.wire import AgentLog, SetLight
 from itc.agent import ITC_ID
-from itc.config import ItcConfig
-from itc.controller import Decision, register
-from itc.view import ItcView
-
-NAME = "vtl-pic"
-
-
-@register(NAME)
-class VtlPicController:
-    """Registered so that `--controller vtl-pic` is known; the ITC host runs the display."""
-
-    name = NAME
-
-    def __init__(self, jmap: JunctionMap, config: ItcConfig, step_ns: int) -> None:
-        if not jmap.tls_id:
-            raise ValueError(f"controller 'vtl-pic' needs a signal head at {jmap.junction_id}")
-
-    def step(self, view: ItcView, radio: Radio, xy: tuple[float, float]) -> Decision:
-        return Decision()
 
 
 class VirtualLightDisplay:

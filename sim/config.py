@@ -21,7 +21,7 @@ from agents.vehicle import VehicleAgentConfig
 from comms.channel import ChannelConfig
 from comms.units import s_to_ns
 from itc.config import ItcConfig
-from itc.controller import controller_names
+from sim.controllers import controller_names
 from sim.profiles import PROFILES, VolumeProfile, get_profile, with_volumes
 from sim.sumo.actuated import ActuatedConfig
 from sim.sumo.demand import DemandConfig

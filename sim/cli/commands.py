@@ -11,11 +11,11 @@ import select
 import sys
 from pathlib import Path
 
-from comms.clock import HostFailure
-from itc.controller import controller_names
+from comms.transport import HostFailure
 from logs.ev_trips import PLACES, EvTrip
 from logs.reader import LogError
 from sim.config import ConfigError, resolve_config
+from sim.controllers import controller_names
 from sim.profiles import PROFILES
 from sim.sumo.driver import SumoError
 from sim.sumo.network import ScenarioError

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import msgspec
 
-from comms.clock import HostFailure
-from comms.session import open_session
+from comms.transport import HostFailure
+from comms.zenoh_transport import open_session
 from sim.pipeline.hosts import HostSpec, serve
 
 

@@ -1,8 +1,11 @@
 """Agent hosts of a run, in one process (threads) or as separate OS processes.
 
 Either way a host is an `agents.host.AgentHost` answering the clock over Zenoh;
-only where it runs differs. `HostSpec` is everything a host needs, so a host
-process can be started from a spec file alone (`python -m sim.pipeline.hostproc SPEC`).
+only where it runs differs. `HostSpec` is everything a host needs, and nothing more:
+the ITC's host gets the ITC's configuration and the junction's map, a vehicle host the
+vehicles' configuration and the map; neither gets the channel's settings or the run's
+seed. A host process is started from its spec file alone (`python -m
+sim.pipeline.hostproc SPEC`).
 """
 
 from __future__ import annotations
@@ -12,25 +15,17 @@ import subprocess
 import sys
 import threading
 from pathlib import Path
+from typing import Literal
 
 import msgspec
-import zenoh
 
-from agents.ev import EvAgent
 from agents.host import AgentHost
-from agents.vehicle import VehicleAgent
-from agents.vtl_pic import VtlPicVehicle
-from comms.agent import Agent
-from comms.clock import HostClock
+from agents.vehicle import VehicleAgentConfig
 from comms.junction_map import JunctionMap
-from comms.keyed_random import id_hash
 from comms.keys import RunKeys
-from comms.wire import Spawn
-from itc.agent import ItcAgent
-from itc.controller import make_controller, needs_reservation
-from itc.vtl_pic import NAME as VTL_PIC
-from itc.vtl_pic import VirtualLightDisplay
-from sim.config import RunConfig
+from comms.zenoh_transport import HostClock, Session
+from itc.config import ItcConfig
+from sim.controllers import VehicleContext, controller_spec
 
 log = logging.getLogger(__name__)
 
@@ -40,49 +35,35 @@ FIRST_TICK_TIMEOUT_S = 120.0  # SUMO start-up and demand generation happen befor
 
 class HostSpec(msgspec.Struct, frozen=True, kw_only=True):
     name: str
-    role: str  # "itc" or "vehicles"
+    role: Literal["itc", "vehicles"]
     run_id: str
     connect: tuple[str, ...]
-    config: RunConfig
+    controller: str
+    step_ns: int
+    timeout_s: float  # how long the host waits for the driver's next tick
     jmap: JunctionMap
+    itc: ItcConfig | None = None  # the ITC's host only
+    agents: VehicleAgentConfig | None = None  # a vehicle host only
 
 
-def vehicle_host_names(config: RunConfig) -> tuple[str, ...]:
-    n = config.vehicle_hosts
+def vehicle_host_names(n: int) -> tuple[str, ...]:
     return ("vehicles",) if n == 1 else tuple(f"vehicles-{i}" for i in range(n))
 
 
-def vehicle_host_of(vehicle_id: str, names: tuple[str, ...]) -> str:
-    return names[id_hash(vehicle_id) % len(names)]
-
-
 def build_host(spec: HostSpec) -> AgentHost:
-    cfg = spec.config
+    controller = controller_spec(spec.controller)
     if spec.role == "itc":
-        if cfg.controller == VTL_PIC:  # the vehicles run the light; the junction shows it
-            return AgentHost(spec.name, fixed_agents=[VirtualLightDisplay(spec.jmap)])
-        controller = make_controller(cfg.controller, spec.jmap, cfg.itc, cfg.step_ns)
-        return AgentHost(spec.name, fixed_agents=[ItcAgent(spec.jmap, controller, cfg.itc)])
-    turns = {(m.from_edge, m.to_edge): m.turn for m in spec.jmap.movements}
-    line_speeds = {(m.from_edge, m.to_edge): m.speed_mps for m in spec.jmap.movements}
-    turn_lanes = frozenset((m.from_lane, m.to_edge) for m in spec.jmap.movements)
-    # Static knowledge of the junction (its map says how it is controlled), not traffic.
-    reservation = needs_reservation(cfg.controller)
-
-    def make_vehicle(spawn: Spawn, k: int) -> Agent:
-        if cfg.controller == VTL_PIC and spawn.station_type != "ev":
-            return VtlPicVehicle(spawn, cfg.agents, cfg.step_ns, k, turns, spec.jmap,
-                                 cfg.agents.vtl_pic)
-        cls = EvAgent if spawn.station_type == "ev" else VehicleAgent
-        return cls(spawn, cfg.agents, cfg.step_ns, k, turns, reservation, line_speeds,
-                   turn_lanes)
-
-    return AgentHost(spec.name, make_agent=make_vehicle)
+        assert spec.itc is not None, "the ITC's host needs the ITC's configuration"
+        return AgentHost(spec.name, fixed_agents=[
+            controller.itc_agent(spec.jmap, spec.itc, spec.step_ns)])
+    assert spec.agents is not None, "a vehicle host needs the vehicles' configuration"
+    ctx = VehicleContext(jmap=spec.jmap, agents=spec.agents, step_ns=spec.step_ns)
+    return AgentHost(spec.name, make_agent=controller.vehicle_factory(ctx))
 
 
-def serve(spec: HostSpec, session: zenoh.Session) -> int:
+def serve(spec: HostSpec, session: Session) -> int:
     host = build_host(spec)
-    clock = HostClock(session, RunKeys(spec.run_id), spec.name, spec.config.host_timeout_s * 2)
+    clock = HostClock(session, RunKeys(spec.run_id), spec.name, spec.timeout_s)
     try:
         return host.serve(clock, FIRST_TICK_TIMEOUT_S)
     finally:
@@ -92,7 +73,7 @@ def serve(spec: HostSpec, session: zenoh.Session) -> int:
 class ThreadHosts:
     """All hosts in this process, each in its own thread, sharing the driver's session."""
 
-    def __init__(self, specs: list[HostSpec], session: zenoh.Session) -> None:
+    def __init__(self, specs: list[HostSpec], session: Session) -> None:
         self._errors: dict[str, BaseException] = {}
         self._threads = [
             threading.Thread(target=self._run, args=(spec, session), name=f"host-{spec.name}",
@@ -102,7 +83,7 @@ class ThreadHosts:
         for thread in self._threads:
             thread.start()
 
-    def _run(self, spec: HostSpec, session: zenoh.Session) -> None:
+    def _run(self, spec: HostSpec, session: Session) -> None:
         try:
             serve(spec, session)
         except BaseException as exc:  # reported to the driver by health_check

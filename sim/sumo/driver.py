@@ -1,5 +1,8 @@
 """The one owner of libsumo: starts SUMO, steps it, reads ground truth, applies actuation.
 
+It is the run's truth source (sim.pipeline.truth.TruthSource) and the only module
+that imports libsumo.
+
 Ground truth is read in one batch per step through vehicle subscriptions.
 SUMO's collision check runs on lanes and on the junction; collisions are only
 warned about (vehicles are not removed or teleported), so each one is counted
@@ -8,7 +11,7 @@ once per vehicle pair and nothing is hidden.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -26,7 +29,8 @@ from comms.wire import (
     Spawn,
     VehicleState,
 )
-from logs.records import Collision, GroundTruth
+from logs.records import Collision
+from sim.pipeline.truth import Backlog, StepTruth
 
 _VARS = (
     libsumo.VAR_POSITION,
@@ -42,38 +46,6 @@ NOT_ON_APPROACH = -1.0
 
 class SumoError(RuntimeError):
     """SUMO could not start or failed during the run."""
-
-
-@dataclass(frozen=True)
-class StepTruth:
-    """What SUMO says after one step."""
-
-    k: int
-    t_ns: int
-    departed: list[Spawn]
-    arrived: list[str]
-    states: list[VehicleState]
-    collisions: list[Collision]  # new vehicle pairs only
-    time_loss_s: list[float]  # SUMO's time loss of each vehicle in `states` so far
-    depart_delay_s: list[float]  # SUMO's departDelay of each vehicle in `departed`
-    waiting_to_enter: int  # vehicles due to depart that SUMO could not insert yet
-
-    def ground_truth(self) -> GroundTruth:
-        s = self.states
-        return GroundTruth(
-            k=self.k,
-            ids=[v.vehicle_id for v in s],
-            x_m=[v.x_m for v in s],
-            y_m=[v.y_m for v in s],
-            speed_mps=[v.speed_mps for v in s],
-            accel_mps2=[v.accel_mps2 for v in s],
-            heading_deg=[v.heading_deg for v in s],
-            lane_id=[v.lane_id for v in s],
-            lane_pos_m=[v.lane_pos_m for v in s],
-            dist_to_stop_m=[v.dist_to_stop_m for v in s],
-            time_loss_s=self.time_loss_s,
-            waiting_to_enter=self.waiting_to_enter,
-        )
 
 
 class SumoDriver:
@@ -111,6 +83,7 @@ class SumoDriver:
             lane: a.length_m for a in jmap.approaches for lane in a.lane_ids
         }
         self._seen_pairs: set[tuple[str, str]] = set()
+        self._present: set[str] = set()  # the vehicles of the last step
         self._k = 0
         self._started = False
 
@@ -141,6 +114,7 @@ class SumoDriver:
         arrived = list(libsumo.simulation.getArrivedIDList())
         results = libsumo.vehicle.getAllSubscriptionResults()
         ids = sorted(results)
+        self._present = set(ids)
         states = [self._state(vid, results[vid]) for vid in ids]
         # To the millisecond: finer says nothing, and each digit goes into every step's record.
         losses = [round(float(results[vid][libsumo.VAR_TIMELOSS]), 3) for vid in ids]
@@ -193,8 +167,9 @@ class SumoDriver:
             ))
         return new
 
-    def apply(self, commands: list[AnyCommand], present: set[str]) -> None:
+    def apply(self, commands: Sequence[AnyCommand]) -> None:
         """Apply actuation; commands for vehicles that already left are ignored."""
+        present = self._present
         for cmd in commands:
             if isinstance(cmd, SetLight):
                 libsumo.trafficlight.setRedYellowGreenState(cmd.tls_id, cmd.state)
@@ -211,14 +186,19 @@ class SumoDriver:
     def vehicles_in_network(self) -> int:
         return libsumo.vehicle.getIDCount()
 
-    def not_entered(self) -> tuple[list[str], list[str], list[float]]:
+    def backlog(self) -> Backlog:
         """The vehicles due that SUMO could not insert yet: ids, station types, and how
         long each has waited (for the metrics only)."""
         ids = list(libsumo.simulation.getPendingVehicles())
         types = [self._station_type(libsumo.vehicle.getTypeID(vid)) for vid in ids]
         waited = [round(libsumo.vehicle.getDepartDelay(vid), 3) for vid in ids]
-        return ids, types, waited
+        return Backlog(ids, types, waited)
 
     @property
-    def pending_departures(self) -> int:
+    def vehicles_expected(self) -> int:
         return libsumo.simulation.getMinExpectedNumber()
+
+    @staticmethod
+    def version() -> str:
+        """SUMO's version, as libsumo says it."""
+        return str(libsumo.getVersion()[1])

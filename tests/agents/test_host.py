@@ -1,4 +1,4 @@
-"""The agent host: agent lifecycle, run order, inboxes, own ground truth, joins."""
+"""The agent host: agent lifecycle, run order, inboxes, own ground truth, listen sets."""
 
 from __future__ import annotations
 
@@ -9,12 +9,11 @@ import pytest
 
 from agents.host import AgentHost
 from comms.agent import StepInput, StepOutput
-from comms.clock import ClockServer, HostClock
 from comms.frames import AnyFrame
 from comms.keys import RunKeys
 from comms.radio import Radio
-from comms.session import open_session
 from comms.wire import Delivery, Done, SetSpeed, Spawn, Tick, encode, unpack_frames
+from comms.zenoh_transport import HostClock, ZenohTransport, open_session
 from tests import factories as f
 
 STEP = f.STEP_NS
@@ -24,16 +23,12 @@ STEP = f.STEP_NS
 class FakeAgent:
     agent_id: str
     listens: tuple[str, ...] = ("Reservation",)
-    xy: tuple[float, float] | None = None
+    rsu: bool = False
     calls: list[str] | None = None  # shared log of who ran, in order
     inputs: list[StepInput] = field(default_factory=list)
 
     def __post_init__(self) -> None:
-        self.radio = Radio(self.agent_id, "rsu" if self.xy else "car")
-
-    @property
-    def fixed_xy(self) -> tuple[float, float] | None:
-        return self.xy
+        self.radio = Radio(self.agent_id, "rsu" if self.rsu else "car")
 
     def step(self, step: StepInput) -> StepOutput:
         self.inputs.append(step)
@@ -80,10 +75,8 @@ def test_an_agent_per_spawn_and_gone_when_removed() -> None:
     done = host.handle(_tick(2, spawned=(f.spawn("v3"),), states=_states("v1", "v2", "v3")))
     assert make.made["v3"][1] == 2
     assert sorted(host.agents) == ["v1", "v2", "v3"]
-    assert done.left == ()
     done = host.handle(_tick(3, removed=("v2", "not-mine"), states=_states("v1", "v3")))
-    assert done.left == ("v2",)  # only agents it actually had
-    assert sorted(host.agents) == ["v1", "v3"]
+    assert sorted(host.agents) == ["v1", "v3"]  # a removal it did not host changes nothing
     assert [i.k for i in make.agents["v2"].inputs] == [1, 2]  # not run after removal
     assert _senders(done) == ["v1", "v3"]
 
@@ -131,25 +124,32 @@ def test_each_agent_sees_only_its_own_ground_truth() -> None:
     assert make.agents["v1"].inputs[1].state is None
 
 
-def test_joined_once_per_agent_with_its_listens() -> None:
-    itc = FakeAgent("itc", listens=("Beacon", "EvRequest"), xy=(12.5, -3.0))
-    host = AgentHost("h1", Factory(), fixed_agents=[itc])
+def test_a_new_agents_listen_set_is_said_once_then_only_its_changes() -> None:
+    itc = FakeAgent("itc", listens=("Beacon", "EvRequest"), rsu=True)
+    make = Factory()
+    host = AgentHost("h1", make, fixed_agents=[itc])
     assert list(host.agents) == ["itc"]
     first = host.handle(_tick(1, spawned=(f.spawn("v1"),), states=_states("v1")))
-    assert [(j.agent_id, j.listens, j.fixed_x_m, j.fixed_y_m) for j in first.joined] == [
-        ("itc", ("Beacon", "EvRequest"), 12.5, -3.0),
-        ("v1", ("Reservation",), None, None),
-    ]
+    assert [(c.agent_id, c.listens) for c in first.listening] == [
+        ("itc", ("Beacon", "EvRequest")), ("v1", ("Reservation",))]
     second = host.handle(_tick(2, spawned=(f.spawn("v2"),), states=_states("v1", "v2")))
-    assert [j.agent_id for j in second.joined] == ["v2"]
+    assert [c.agent_id for c in second.listening] == ["v2"]
+    make.agents["v1"].listens = ("Reservation", "Beacon")
     third = host.handle(_tick(3, states=_states("v1", "v2")))
-    assert third.joined == ()
+    assert [(c.agent_id, c.listens) for c in third.listening] == [
+        ("v1", ("Reservation", "Beacon"))]
+    assert host.handle(_tick(4, states=_states("v1", "v2"))).listening == ()
     # A fixed agent runs from the first tick on, like the vehicles.
-    assert [i.k for i in itc.inputs] == [1, 2, 3]
+    assert [i.k for i in itc.inputs] == [1, 2, 3, 4]
+
+
+def test_an_agent_that_listens_to_nothing_says_nothing() -> None:
+    host = AgentHost("h1", fixed_agents=[FakeAgent("mute", listens=(), rsu=True)])
+    assert host.handle(_tick(1)).listening == ()
 
 
 def test_a_host_without_a_vehicle_factory_refuses_spawns() -> None:
-    host = AgentHost("itc", None, fixed_agents=[FakeAgent("itc", xy=(0.0, 0.0))])
+    host = AgentHost("itc", None, fixed_agents=[FakeAgent("itc", rsu=True)])
     with pytest.raises(RuntimeError, match="itc.*v1"):
         host.handle(_tick(1, spawned=(f.spawn("v1"),)))
 
@@ -157,7 +157,7 @@ def test_a_host_without_a_vehicle_factory_refuses_spawns() -> None:
 def test_serve_answers_every_tick_over_zenoh_until_stop() -> None:
     session = open_session()
     keys = RunKeys("test-host-serve")
-    server = ClockServer(session, keys, ("h1",), timeout_s=2.0)
+    server = ZenohTransport(session, keys, ("h1",), timeout_s=2.0)
     clock = HostClock(session, keys, "h1", timeout_s=2.0)
     host = AgentHost("h1", Factory())
     served: list[int] = []
@@ -165,12 +165,12 @@ def test_serve_answers_every_tick_over_zenoh_until_stop() -> None:
     thread.start()
     try:
         server.wait_ready(2.0)
-        first = server.step({"h1": encode(_tick(1, spawned=(f.spawn("v1"),),
-                                                 states=_states("v1")))}, 1)["h1"]
-        second = server.step({"h1": encode(_tick(2, states=_states("v1")))}, 2)["h1"]
+        first = server.exchange(1, {"h1": encode(_tick(1, spawned=(f.spawn("v1"),),
+                                                        states=_states("v1")))})["h1"]
+        second = server.exchange(2, {"h1": encode(_tick(2, states=_states("v1")))})["h1"]
         server.stop(3, 3 * STEP)
         thread.join(2.0)
-        assert [j.agent_id for j in first.joined] == ["v1"]
+        assert [c.agent_id for c in first.listening] == ["v1"]
         assert _senders(first) == _senders(second) == ["v1"]
         assert [c.speed_mps for c in second.commands] == [2.0]  # type: ignore[union-attr]
         assert served == [2]

@@ -287,7 +287,7 @@ def test_the_host_reports_a_changed_listen_set_once() -> None:
     host = AgentHost("h1", lambda spawn, k: car)
     far, near = _state("a", "E_in", 250.0), _state("a", "E_in", 150.0)
     first = host.handle(Tick(k=1, t_ns=STEP, spawned=(f.spawn("a"),), states=(far,)))
-    assert [j.listens for j in first.joined] == [VtlPicVehicle.FAR] and first.listening == ()
+    assert [(c.agent_id, c.listens) for c in first.listening] == [("a", VtlPicVehicle.FAR)]
     assert host.handle(Tick(k=2, t_ns=2 * STEP, states=(far,))).listening == ()
     third = host.handle(Tick(k=3, t_ns=3 * STEP, states=(near,)))
     assert [(c.agent_id, c.listens) for c in third.listening] == [("a", VtlPicVehicle.NEAR)]

@@ -61,7 +61,7 @@ def test_latency_delivers_at_first_step_not_before_arrival(latency_ms: int,
     medium.join("itc", "itc", ITC_LISTENS, fixed_xy=(0.0, 0.0))
     k0 = 10
     log = StepRadioLog()
-    medium.transmit(k0, [f.beacon("v1", t_ns=k0 * STEP)], {}, log)
+    medium.transmit(k0, [f.beacon("v1", t_ns=k0 * STEP)], {"v1": (0.0, 50.0)}, log)
     when = {}
     for k in range(k0, k0 + 6):
         due = medium.due(k, log)
@@ -76,6 +76,7 @@ def test_latency_delivers_at_first_step_not_before_arrival(latency_ms: int,
 
 def test_receiver_that_left_before_arrival_is_a_receiver_left_drop() -> None:
     medium = _medium(latency_ms=250.0)
+    medium.join("itc", "itc", fixed_xy=(0.0, 0.0))  # on the air, listening to nothing
     medium.join("v1", "h1", VEHICLE_LISTENS)
     medium.join("v2", "h1", VEHICLE_LISTENS)
     log = StepRadioLog()
@@ -191,6 +192,7 @@ def test_who_else_listens_does_not_change_a_copys_fate() -> None:
 
 def test_addressed_frames_reach_only_their_addressees() -> None:
     medium = _medium()
+    medium.join("itc", "itc", fixed_xy=(0.0, 0.0))
     for vid in ("v1", "v2", "v3"):
         medium.join(vid, "h1", VEHICLE_LISTENS)
     medium.join("v4", "h2", VEHICLE_LISTENS)
@@ -214,7 +216,7 @@ def test_deliveries_per_host_are_ordered_by_arrival_sender_seq() -> None:
     frames: list[Frame] = [_beacon(r, 1) for r in radios.values() for _ in range(5)]
     random.Random(4).shuffle(frames)
     log = StepRadioLog()
-    medium.transmit(1, frames, {}, log)
+    medium.transmit(1, frames, {s: (0.0, 50.0) for s in radios}, log)
     deliveries = medium.due(2, log)["itc"]
     keys = [(d.arrival_t_ns, d.frame.sender_id, d.frame.seq) for d in deliveries]
     assert len(keys) == 20
@@ -229,7 +231,7 @@ def test_equal_arrivals_are_ordered_by_sender_then_seq() -> None:
     frames: list[Frame] = [_beacon(r, 1) for _ in range(3) for r in radios]
     random.Random(1).shuffle(frames)
     log = StepRadioLog()
-    medium.transmit(1, frames, {}, log)
+    medium.transmit(1, frames, {r.sender_id: (0.0, 50.0) for r in radios}, log)
     got = [(d.frame.sender_id, d.frame.seq) for d in medium.due(2, log)["itc"]]
     assert got == [(s, q) for s in ("v1", "v10", "v2") for q in range(3)]
 
@@ -313,3 +315,49 @@ def test_itc_hears_no_beacon_when_beacons_are_all_lost() -> None:
     assert [type(x) for x in heard] == [EvRequest]  # the ITC is not simply deaf
     beacon_drops = [(rx, why) for x, rx, why in log.dropped if isinstance(x, Beacon)]
     assert beacon_drops == [("itc", "loss")] * (11 * 20)
+
+
+# -- where a sender is: the truth, not its header ------------------------------------
+
+
+def test_a_frame_is_decided_on_its_senders_true_position_not_on_its_header() -> None:
+    medium = _medium(range_m=100.0)
+    medium.join("itc", "itc", ITC_LISTENS, fixed_xy=(0.0, 0.0))
+    near_liar = f.beacon("v1", t_ns=STEP, xy=(900.0, 900.0))  # claims to be far away
+    far_liar = f.beacon("v2", t_ns=STEP, xy=(0.0, 10.0))  # claims to be next to the ITC
+    log = StepRadioLog()
+    medium.transmit(1, [near_liar, far_liar], {"v1": (0.0, 50.0), "v2": (0.0, 500.0)}, log)
+    assert _received(medium.due(2, log)) == {"itc": [near_liar]}
+    assert log.dropped == [(far_liar, "itc", "out_of_range")]
+
+
+def test_a_road_side_unit_sends_from_its_place_in_the_scenario() -> None:
+    medium = _medium(range_m=100.0)
+    medium.join("itc", "itc", fixed_xy=(0.0, 0.0))
+    medium.join("v1", "h1", VEHICLE_LISTENS)
+    medium.join("v2", "h1", VEHICLE_LISTENS)
+    frame = f.signal_state(t_ns=STEP)  # its header says (0, 0) too: the place decides
+    forged = SignalState(**{**_fields(frame), "pos_x_m": 0.0, "pos_y_m": 480.0})
+    log = StepRadioLog()
+    medium.transmit(1, [forged], {"v1": (0.0, 50.0), "v2": (0.0, 490.0)}, log)
+    assert _received(medium.due(2, log)) == {"v1": [forged]}
+    assert log.dropped == [(forged, "v2", "out_of_range")]
+
+
+def test_a_frame_from_nobody_on_the_air_is_an_error() -> None:
+    medium = _medium()
+    medium.join("itc", "itc", ITC_LISTENS, fixed_xy=(0.0, 0.0))
+    with pytest.raises(ValueError, match="ghost"):
+        medium.transmit(1, [f.beacon("ghost", t_ns=STEP)], {}, StepRadioLog())
+
+
+def test_only_members_change_their_listen_sets() -> None:
+    medium = _medium()
+    medium.join("v1", "h1")
+    assert medium.listen("v1", VEHICLE_LISTENS) is True
+    assert medium.listen("nobody", VEHICLE_LISTENS) is False
+    assert medium.is_member("v1") and not medium.is_member("nobody")
+
+
+def _fields(frame: Frame) -> dict[str, object]:
+    return {name: getattr(frame, name) for name in frame.__struct_fields__}

@@ -51,9 +51,10 @@ class PlainMedium:
                     continue
                 if frame.dest and rx not in frame.dest:
                     continue
+                sender = self.listeners[frame.sender_id][2] or positions[frame.sender_id]
                 reason, arrival = self.model.fate(
                     frame_type, id_hash(frame.sender_id), frame.seq, frame.send_t_ns,
-                    (frame.pos_x_m, frame.pos_y_m), id_hash(rx), xy)
+                    sender, id_hash(rx), xy)
                 if reason != DROP_REASONS[DELIVERED]:
                     log.dropped.append((frame, rx, reason))
                     continue
@@ -94,7 +95,8 @@ def _traffic(medium: Medium | PlainMedium) -> tuple[list, list, list]:
     for i, v in enumerate(model_ids):
         medium.join(v, f"h{i % 3}", listens[v])
     medium.join("itc", "itc", ("Beacon", "EvRequest"), fixed_xy=(0.0, 0.0))
-    # ghost: sends, never listens; v0..v3 are EVs (for the narrowed topics)
+    medium.join("ghost", "h0", ())  # sends, never listens
+    # v0..v3 are EVs (for the narrowed topics)
     radios = {v: Radio(v, "ev" if v in ("v0", "v1", "v2", "v3") else "car")
               for v in [*model_ids, "ghost"]}
     itc = Radio("itc", "rsu")
@@ -104,12 +106,16 @@ def _traffic(medium: Medium | PlainMedium) -> tuple[list, list, list]:
         for host, deliveries in sorted(medium.due(k, log).items()):  # type: ignore[arg-type]
             received += [(k, host, d.arrival_t_ns, d.to, d.frame.sender_id, d.frame.seq)
                          for d in deliveries]
-        # Some vehicles are not in the network this step (no position).
+        # Some vehicles are not in the network this step (no position): they send nothing.
         positions = {v: (rng.uniform(-250, 250), rng.uniform(-250, 250))
-                     for v in model_ids if rng.random() < 0.9}
+                     for v in [*model_ids, "ghost"] if rng.random() < 0.9
+                     and not (v == "v7" and k >= 8)}  # v7 leaves the air in step 8
         frames: list[Frame] = []
         for v, radio in radios.items():
-            xy = positions.get(v, (0.0, 0.0))
+            if v not in positions:
+                continue
+            # What a header claims is content: the air goes by the sender's true place.
+            xy = (rng.uniform(-250, 250), rng.uniform(-250, 250))
             if rng.random() < 0.7:
                 frames.append(radio.frame(Beacon, k * STEP, xy, heading_deg=0.0, speed_mps=5.0,
                                           accel_mps2=0.0, lane_id="N_in_0", dist_to_stop_m=9.0,

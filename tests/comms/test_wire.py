@@ -81,11 +81,10 @@ def test_done_round_trip() -> None:
             wire.SetLaneChangeMode(vehicle_id="v1", lane_change_mode=513),
             wire.SetLight(tls_id="C", state=f.NS_GREEN),
         ),
-        joined=(
-            wire.Joined(agent_id="v1", listens=("Reservation",)),
-            wire.Joined(agent_id="itc", listens=("Beacon",), fixed_x_m=1.0, fixed_y_m=-2.0),
+        listening=(
+            wire.Listening(agent_id="v1", listens=("Reservation",)),
+            wire.Listening(agent_id="itc", listens=("Beacon", "EvRequest:ev")),
         ),
-        left=("v0",),
         logs=(wire.AgentLog(agent_id="itc", topic="view", data={"vehicles": 3, "evs": 1}),),
     )
     back = wire.decode_done(wire.encode(done))

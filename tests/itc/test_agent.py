@@ -31,7 +31,6 @@ def _step(itc: ItcAgent, k: int, inbox: tuple[Frame, ...] = ()) -> StepOutput:
 
 def test_set_light_only_when_the_state_changes() -> None:
     itc = _itc()
-    assert itc.fixed_xy == CENTER
     lights = []
     for k in range(100):  # 0 .. 9.9 s
         out = _step(itc, k)

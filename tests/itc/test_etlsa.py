@@ -8,7 +8,6 @@ from comms.frames import EvAck, Frame, SignalState
 from comms.radio import Radio
 from comms.signal_groups import approach_state
 from itc.config import EtlsaConfig, ItcConfig
-from itc.controller import make_controller
 from itc.etlsa import (
     EtlsaController,
     PhaseDemand,
@@ -45,9 +44,7 @@ def _queued_east(k: int, n: int) -> tuple[Frame, ...]:
 
 class _Run:
     def __init__(self, config: ItcConfig = CONFIG) -> None:
-        controller = make_controller("etlsa", f.junction_map(), config, STEP)
-        assert isinstance(controller, EtlsaController)
-        self.c = controller
+        self.c = EtlsaController(f.junction_map(), config, STEP)
         self.view = ItcView(view_timeout_ns=S)
         self.radio = Radio("itc", "rsu")
         self.lights: list[tuple[float, str]] = []

@@ -7,7 +7,6 @@ import pytest
 from comms.frames import SignalState
 from comms.radio import Radio
 from itc.config import FixedTimeConfig, ItcConfig
-from itc.controller import controller_names, make_controller
 from itc.fixed import FixedTimeController
 from itc.signals import axis_state, link_count
 from itc.view import ItcView
@@ -93,14 +92,6 @@ def test_signal_state_on_every_change_and_every_spat_interval() -> None:
 def test_fixed_needs_a_traffic_light() -> None:
     with pytest.raises(ValueError, match="traffic light"):
         FixedTimeController(f.junction_map(tls_id=""), CONFIG, STEP)
-
-
-def test_controllers_are_chosen_by_name() -> None:
-    assert "fixed" in controller_names()
-    assert isinstance(make_controller("fixed", f.junction_map(), CONFIG, STEP),
-                      FixedTimeController)
-    with pytest.raises(ValueError, match="unknown controller 'nope'.*fixed"):
-        make_controller("nope", f.junction_map(), CONFIG, STEP)
 
 
 @pytest.mark.parametrize(("field", "value"),

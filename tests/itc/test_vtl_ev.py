@@ -18,8 +18,9 @@ from comms.frames import Beacon, EvAck, Frame, Reservation, StationType
 from comms.junction_map import JunctionMap
 from comms.radio import Radio
 from itc.config import ItcConfig
-from itc.controller import Decision, make_controller
+from itc.controller import Decision
 from itc.view import ItcView
+from itc.vtl_ev import VtlEvController
 from tests import factories as f
 
 S = f.NS_PER_S
@@ -77,7 +78,7 @@ class Car:
 class Junction:
     def __init__(self, *cars: Car, cfg: ItcConfig = CFG, jmap: JunctionMap = JMAP) -> None:
         self.cfg = cfg
-        self.ctrl = make_controller("vtl-ev", jmap, cfg, STEP)
+        self.ctrl = VtlEvController(jmap, cfg, STEP)
         self.view = ItcView(view_timeout_ns=_ns(cfg.view_timeout_s))
         self.radio = Radio("itc", "rsu")
         self.cars: dict[str, Car] = {}
@@ -616,7 +617,7 @@ def test_an_old_beacon_is_taken_where_the_vehicle_is_now() -> None:
     """Beacons lost since: the newest one heard is 0.5 s old. The ITC plans with the
     vehicle where that beacon's speed has taken it since (26 m out at 12 m/s: 20 m out
     now, too close to stop at plan_decel_mps2 any more), not where it was."""
-    ctrl = make_controller("vtl-ev", JMAP, CFG, STEP)
+    ctrl = VtlEvController(JMAP, CFG, STEP)
     view = ItcView(view_timeout_ns=_ns(CFG.view_timeout_s))
     view.update(0, (f.beacon("a", 0, 0, dist_to_stop_m=26.0, speed_mps=12.0),))
     view.update(_ns(0.5), ())

@@ -5,7 +5,6 @@ from __future__ import annotations
 from comms.agent import StepInput
 from comms.frames import SignalState
 from comms.wire import SetLight
-from itc.controller import controller_names
 from itc.vtl_pic import VirtualLightDisplay
 from tests import factories as f
 
@@ -23,13 +22,9 @@ def _shown(display: VirtualLightDisplay, k: int, *frames: SignalState) -> list[s
     return [c.state for c in out.commands if isinstance(c, SetLight)]
 
 
-def test_vtl_pic_is_a_known_controller() -> None:
-    assert "vtl-pic" in controller_names()
-
-
 def test_display_shows_the_newest_broadcast_once() -> None:
     display = VirtualLightDisplay(f.junction_map())
-    assert display.listens == ("SignalState",) and display.fixed_xy == (0.0, 0.0)
+    assert display.listens == ("SignalState",)
     assert _shown(display, 1) == []  # nothing heard: nothing shown
     assert _shown(display, 2, _light("v1", STEP, f.NS_GREEN)) == [f.NS_GREEN]
     assert _shown(display, 3, _light("v1", 2 * STEP, f.NS_GREEN, 1)) == []  # no change

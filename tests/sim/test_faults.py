@@ -18,7 +18,7 @@ import pytest
 
 from comms import wire
 from comms.keys import RunKeys
-from comms.session import open_session, run_socket_endpoint
+from comms.zenoh_transport import open_session, run_socket_endpoint
 from logs import records as rec
 from logs.reader import RunLog, iter_records
 from logs.replay import metrics_from_log

@@ -1,4 +1,4 @@
-"""The lock-step clock over a real, in-process Zenoh session (no network)."""
+"""The lock-step clock over a real, in-process Zenoh session (no network): ZenohTransport."""
 
 from __future__ import annotations
 
@@ -12,9 +12,9 @@ import pytest
 import zenoh
 
 from comms import wire
-from comms.clock import ClockServer, HostClock, HostFailure
 from comms.keys import RunKeys
-from comms.session import open_session
+from comms.transport import HostFailure
+from comms.zenoh_transport import HostClock, ZenohTransport, open_session
 
 _run_ids = itertools.count()
 
@@ -52,11 +52,11 @@ class FakeHost:
 
 
 class Rig:
-    """A ClockServer and some hosts on one session; closes everything it opened."""
+    """A ZenohTransport and some hosts on one session; closes everything it opened."""
 
     def __init__(self, session: zenoh.Session) -> None:
         self.session = session
-        self.servers: list[ClockServer] = []
+        self.servers: list[ZenohTransport] = []
         self.hosts: list[FakeHost] = []
         self.extra: list[zenoh.Publisher] = []
 
@@ -64,8 +64,8 @@ class Rig:
         return RunKeys(f"test-clock-{next(_run_ids)}")
 
     def server(self, keys: RunKeys, hosts: tuple[str, ...], timeout_s: float = 1.5,
-               health_check: Callable[[], str | None] = lambda: None) -> ClockServer:
-        srv = ClockServer(self.session, keys, hosts, timeout_s, health_check)
+               health_check: Callable[[], str | None] = lambda: None) -> ZenohTransport:
+        srv = ZenohTransport(self.session, keys, hosts, timeout_s, health_check)
         self.servers.append(srv)
         return srv
 
@@ -113,7 +113,7 @@ def test_step_round_trip(rig: Rig) -> None:
     host = rig.host(keys, "h1")
     srv.wait_ready(2.0)
     for k in (1, 2, 3):
-        answers = srv.step({"h1": _tick(k, k * 100)}, k)
+        answers = srv.exchange(k, {"h1": _tick(k, k * 100)})
         assert list(answers) == ["h1"]
         assert answers["h1"].k == k
         assert answers["h1"].logs[0].data == {"tag": "", "t_ns": k * 100}
@@ -127,7 +127,7 @@ def test_ticks_reach_only_their_host(rig: Rig) -> None:
     srv = rig.server(keys, ("b", "a"))
     a, b = rig.host(keys, "a"), rig.host(keys, "b")
     srv.wait_ready(2.0)
-    answers = srv.step({"a": _tick(1, 111), "b": _tick(1, 222)}, 1)
+    answers = srv.exchange(1, {"a": _tick(1, 111), "b": _tick(1, 222)})
     assert sorted(answers) == ["a", "b"]
     assert [t.t_ns for t in a.ticks] == [111]
     assert [t.t_ns for t in b.ticks] == [222]
@@ -146,13 +146,13 @@ def test_malformed_payloads_are_counted_and_the_step_completes(rig: Rig) -> None
     intruder_done.put(b"\x00 not json")
     intruder_done.put(b'{"host": "h1"}')  # JSON, but not a Done
     intruder_clock.put(b"garbage")
-    answers = srv.step({"h1": _tick(1, 100)}, 1)
+    answers = srv.exchange(1, {"h1": _tick(1, 100)})
     assert answers["h1"].k == 1
     assert srv.rejected == {"malformed": 2}
     assert host.clock.rejected == {"malformed": 1}
     assert [t.k for t in host.ticks] == [1]
     # And the run goes on.
-    assert srv.step({"h1": _tick(2, 200)}, 2)["h1"].k == 2
+    assert srv.exchange(2, {"h1": _tick(2, 200)})["h1"].k == 2
 
 
 def test_done_from_a_host_outside_the_run_is_rejected_as_foreign(rig: Rig) -> None:
@@ -165,7 +165,7 @@ def test_done_from_a_host_outside_the_run_is_rejected_as_foreign(rig: Rig) -> No
     # A Done that claims to be h1 on another host's key must not count as h1's answer.
     rig.publisher(keys.done("ghost2")).put(
         wire.encode(wire.Done(host="h1", k=1, logs=(spoof,))))
-    answers = srv.step({"h1": _tick(1, 100)}, 1)
+    answers = srv.exchange(1, {"h1": _tick(1, 100)})
     assert answers["h1"].logs[0].data["tag"] == "real"
     assert srv.rejected == {"foreign_host": 2}
 
@@ -175,9 +175,9 @@ def test_an_answer_for_another_step_is_stale(rig: Rig) -> None:
     srv = rig.server(keys, ("h1",))
     host = rig.host(keys, "h1")
     srv.wait_ready(2.0)
-    srv.step({"h1": _tick(1, 100)}, 1)
+    srv.exchange(1, {"h1": _tick(1, 100)})
     rig.publisher(keys.done("h1")).put(wire.encode(wire.Done(host="h1", k=1)))  # a replay
-    answers = srv.step({"h1": _tick(2, 200)}, 2)
+    answers = srv.exchange(2, {"h1": _tick(2, 200)})
     assert answers["h1"].k == 2
     assert srv.rejected == {"stale_step": 1}
     assert [t.k for t in host.ticks] == [1, 2]
@@ -190,8 +190,8 @@ def test_two_runs_on_one_session_do_not_hear_each_other(rig: Rig) -> None:
     s1.wait_ready(2.0)
     s2.wait_ready(2.0)
     for k in (1, 2):
-        a1 = s1.step({"h": _tick(k, 1000 + k)}, k)
-        a2 = s2.step({"h": _tick(k, 2000 + k)}, k)
+        a1 = s1.exchange(k, {"h": _tick(k, 1000 + k)})
+        a2 = s2.exchange(k, {"h": _tick(k, 2000 + k)})
         assert a1["h"].logs[0].data == {"tag": "run1", "t_ns": 1000 + k}
         assert a2["h"].logs[0].data == {"tag": "run2", "t_ns": 2000 + k}
     assert [t.t_ns for t in h1.ticks] == [1001, 1002]
@@ -206,7 +206,7 @@ def test_a_silent_host_fails_the_step_by_name(rig: Rig) -> None:
     rig.host(keys, "h1")
     start = time.monotonic()
     with pytest.raises(HostFailure) as info:
-        srv.step({"h1": _tick(1, 100), "mute": _tick(1, 100)}, 1)
+        srv.exchange(1, {"h1": _tick(1, 100), "mute": _tick(1, 100)})
     elapsed = time.monotonic() - start
     assert 0.3 <= elapsed < 1.0
     message = str(info.value)
@@ -233,6 +233,6 @@ def test_health_check_aborts_waiting_at_once(rig: Rig) -> None:
     srv = rig.server(keys, ("mute",), timeout_s=5.0, health_check=health)
     start = time.monotonic()
     with pytest.raises(HostFailure, match="^host mute exited with code 1$"):
-        srv.step({"mute": _tick(1, 100)}, 1)
+        srv.exchange(1, {"mute": _tick(1, 100)})
     assert time.monotonic() - start < 0.5  # well before the 5 s timeout
     assert len(calls) == 3  # it was checked while waiting and stopped at the first complaint

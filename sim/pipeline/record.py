@@ -1,0 +1,75 @@
+"""The step recorder: each step's record, written to the run's MCAP (docs/design.md §8).
+
+Per step, in this order, all at the step's time: the departures, the ground truth, the
+arrivals and the collisions; each host's accepted commands (and the lights they set);
+the agents' logs; the frames transmitted; the copies delivered and dropped; the
+messages rejected, by reason.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from comms.medium import REASONS, StepRadioLog, copy_columns
+from comms.wire import SetLight
+from logs import records as rec
+from logs.recorder import Recorder
+from sim.pipeline.step import StepRecord
+
+
+class StepRecorder:
+    """A step sink (sim.pipeline.step.StepSink) that writes to a Recorder."""
+
+    def __init__(self, recorder: Recorder) -> None:
+        self.recorder = recorder
+
+    def __call__(self, step: StepRecord) -> None:
+        t = step.t_ns
+        self._truth(step, t)
+        self._answers(step, t)
+        self._radio(step.radio, t)
+        rejected = step.answers.rejected + step.transport_rejected
+        for reason, count in sorted(rejected.items()):
+            self.recorder.write("/v2x/rejected", rec.Rejected(reason=reason, count=count), t)
+
+    def _truth(self, step: StepRecord, t: int) -> None:
+        truth, write = step.truth, self.recorder.write
+        if truth.departed:
+            write("/sim/departed", rec.Departed(vehicles=truth.departed,
+                                               depart_delay_s=truth.depart_delay_s), t)
+        write("/sim/ground_truth", truth.ground_truth(), t)
+        if truth.arrived:
+            write("/sim/arrived", rec.Arrived(ids=truth.arrived), t)
+        if truth.collisions:
+            write("/sim/collisions", rec.Collisions(collisions=truth.collisions), t)
+
+    def _answers(self, step: StepRecord, t: int) -> None:
+        answers, write = step.answers, self.recorder.write
+        for host in sorted(answers.commands):
+            commands = answers.commands[host]
+            write("/cmd", rec.Commands(host=host, commands=commands), t)
+            for cmd in commands:
+                if isinstance(cmd, SetLight):
+                    write("/sim/light", rec.LightState(tls_id=cmd.tls_id, state=cmd.state), t)
+        if answers.logs:
+            write("/agents/log", rec.AgentLogs(logs=answers.logs), t)
+        if answers.frames:
+            encoded = b'{"frames":[' + b",".join(answers.frames_json) + b"]}"
+            write("/v2x/tx", rec.Transmitted(frames=answers.frames),  # type: ignore[arg-type]
+                  t, encoded)
+
+    def _radio(self, radio: StepRadioLog, t: int) -> None:
+        if radio.delivered_chunks:
+            d = copy_columns(radio.delivered_chunks)
+            if d.sender:
+                self.recorder.write("/v2x/delivered", rec.Delivered(
+                    frame_type=d.frame_type, sender=d.sender, seq=d.seq, receiver=d.receiver,
+                    latency_ns=(d.value - d.send_t_ns).tolist(),
+                ), t)
+        if radio.dropped_chunks:
+            x = copy_columns(radio.dropped_chunks)
+            if x.sender:
+                self.recorder.write("/v2x/dropped", rec.Dropped(
+                    frame_type=x.frame_type, sender=x.sender, seq=x.seq, receiver=x.receiver,
+                    reason=np.array(REASONS, dtype=object)[x.value].tolist(),
+                ), t)

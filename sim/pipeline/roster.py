@@ -1,0 +1,86 @@
+"""Who runs where: which host runs each agent, and each host's tick of a step.
+
+The roster is the run's one source of who exists. Road-side units come from the
+scenario (with their places); vehicles come and go with the truth source's departures
+and arrivals. The air's membership follows the roster (sim.pipeline.step), and a host
+may send frames, commands and listen sets only for the agents the roster gives it.
+It is the driver's bookkeeping: nothing of it is sent to a controller.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+
+from comms import wire
+from comms.keyed_random import id_hash
+from sim.pipeline.truth import StepTruth
+
+
+@dataclass(frozen=True)
+class FixedAgent:
+    """A road-side unit: its agent id, its host and its place (from the scenario)."""
+
+    agent_id: str
+    host: str
+    xy: tuple[float, float]
+
+
+def vehicle_host_of(vehicle_id: str, vehicle_hosts: Sequence[str]) -> str:
+    """The vehicle host of a vehicle: by a stable hash of its id, so any layout with the
+    same host names spreads the vehicles alike."""
+    return vehicle_hosts[id_hash(vehicle_id) % len(vehicle_hosts)]
+
+
+class Roster:
+    def __init__(self, fixed: Iterable[FixedAgent], vehicle_hosts: Sequence[str]) -> None:
+        self.fixed = tuple(fixed)
+        self.vehicle_hosts = tuple(vehicle_hosts)
+        self.hosts: tuple[str, ...] = tuple(sorted(
+            {a.host for a in self.fixed} | set(self.vehicle_hosts)))
+        self.host_of: dict[str, str] = {a.agent_id: a.host for a in self.fixed}
+
+    def admit(self, departed: Iterable[wire.Spawn]) -> list[tuple[str, str]]:
+        """(vehicle, host) of each departed vehicle, now on the roster."""
+        if not self.vehicle_hosts:
+            names = ", ".join(s.vehicle_id for s in departed)
+            if names:
+                raise ValueError(f"vehicles departed ({names}) but the run has no vehicle host")
+            return []
+        admitted = []
+        for spawn in departed:
+            host = vehicle_host_of(spawn.vehicle_id, self.vehicle_hosts)
+            self.host_of[spawn.vehicle_id] = host
+            admitted.append((spawn.vehicle_id, host))
+        return admitted
+
+    def forget(self, arrived: Iterable[str]) -> None:
+        for vehicle_id in arrived:
+            self.host_of.pop(vehicle_id, None)
+
+    def hosts_agent(self, host: str, agent_id: str) -> bool:
+        return self.host_of.get(agent_id) == host
+
+    def ticks(self, truth: StepTruth, due: Mapping[str, Sequence[wire.Delivery]],
+              ) -> dict[str, bytes]:
+        """Each host's encoded Tick of the step: its departures, arrivals, its own vehicles'
+        states (each vehicle's truth goes to its own host only) and its deliveries."""
+        spawned: dict[str, list[wire.Spawn]] = {n: [] for n in self.hosts}
+        removed: dict[str, list[str]] = {n: [] for n in self.hosts}
+        states: dict[str, list[wire.VehicleState]] = {n: [] for n in self.hosts}
+        for spawn in truth.departed:
+            spawned[self.host_of[spawn.vehicle_id]].append(spawn)
+        for vid in truth.arrived:
+            host = self.host_of.get(vid)
+            if host is not None:
+                removed[host].append(vid)
+        for state in truth.states:
+            states[self.host_of[state.vehicle_id]].append(state)
+        return {
+            host: wire.encode(wire.Tick(
+                k=truth.k, t_ns=truth.t_ns, spawned=tuple(spawned[host]),
+                removed=tuple(removed[host]), states=tuple(states[host]),
+                deliveries=tuple(due.get(host, ())),
+            ))
+            for host in self.hosts
+        }
