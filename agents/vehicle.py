@@ -1,15 +1,20 @@
 """The agent of an ordinary connected, autonomous vehicle.
 
 It beacons its own state, keeps what the channel delivered (signal states,
-its reservation) and turns a valid reservation into a speed command for its
-own vehicle. It knows only its own ground truth and its inbox.
+its reservation) and drives by how its junction is crossed (agents.junction.Crossing):
+under a physical light SUMO makes it obey the signal head; at an unsignalled junction
+it turns a valid reservation into a speed command, or stops before the line; under a
+virtual light it obeys the newest light it has heard itself (its in-vehicle display),
+and stops before the line when it has heard none. It knows only its own ground truth,
+its own type's limits, the junction's map and its inbox.
 """
 
 from __future__ import annotations
 
 import msgspec
 
-from agents.virtual_light import VtlPicConfig
+from agents.junction import Crossing, JunctionKnowledge
+from agents.virtual_light import HELD, VtlPicConfig
 from comms.agent import StepInput, StepOutput
 from comms.frames import Beacon, Frame, Reservation, SignalState, StationType
 from comms.kinematics import (
@@ -20,14 +25,24 @@ from comms.kinematics import (
     time_to_line,
 )
 from comms.radio import Radio
-from comms.units import NS_PER_S
-from comms.wire import AgentLog, SetLaneChangeMode, SetSpeed, SetSpeedMode, Spawn, VehicleState
+from comms.units import NS_PER_S, s_to_ns
+from comms.wire import (
+    AgentLog,
+    SetDisplay,
+    SetLaneChangeMode,
+    SetSpeed,
+    SetSpeedMode,
+    Spawn,
+    VehicleState,
+)
 
 _SPEED_DEADBAND_MPS = 0.1  # a new speed command only for a change at least this big
 _MIN_TO_GO_S = 0.1  # time-to-arrival floor when deriving a speed
 _CREEP_MPS = 0.3  # below this a fail-safe approach becomes a stop
 _HALT_MPS = 0.1  # SUMO's halting threshold
-
+# A vehicle halted this close to its stop line is the one the light holds, not a follower
+# in a queue (SUMO stops at a red light within a metre or so of the line).
+_STOPPED_AT_LINE_M = 5.0
 
 
 class VehicleAgentConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -38,15 +53,13 @@ class VehicleAgentConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unkno
     ev_request_dist_m: float = 200.0  # an EV asks for priority within this distance of the line
     ev_clear_repeats: int = 3  # EvClear is sent this many times (it may be lost)
     # -- at a reservation-controlled (unsignalled) junction ---------------------------
-    failsafe_decel_mps2: float = 3.0  # braking to stop before the line without a reservation
+    # Braking to stop before the line without a reservation (or, under a virtual light,
+    # at its red, or at a yellow it can still stop for at this rate).
+    failsafe_decel_mps2: float = 3.0
     stop_margin_m: float = 1.0  # a fail-safe stop ends this far before the stop line
-    speed_cap_mps: float = 13.89  # highest speed commanded (the generated junction's limit)
-    # An early vehicle keeps to the highest speed from which accelerating at this rate
-    # would still not reach the line before its time (SUMO passenger default accel).
-    go_accel_mps2: float = 2.6
-    # SUMO brakes a turning vehicle to its turn's lower speed limit before the line at the
-    # type's decel (passenger default): its arrival is timed with that braking.
-    turn_decel_mps2: float = 4.5
+    # A vehicle times its arrival with its own type's limits (Spawn.limits): it accelerates
+    # to the line at its accel, SUMO brakes it for a turn's lower speed limit at its decel,
+    # and it drives at most at the lower of its top speed and its approach's speed limit.
     # An early vehicle glides: it keeps the constant speed that brings it to the line at its
     # time, changing to the line's speed at the last moment (it crosses at speed, without
     # stopping). A glide slower than this is not driven: the vehicle waits instead.
@@ -72,8 +85,7 @@ class VehicleAgentConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unkno
             raise ValueError(f"ev_request_dist_m must be > 0, got {self.ev_request_dist_m}")
         if self.ev_clear_repeats < 1:
             raise ValueError(f"ev_clear_repeats must be >= 1, got {self.ev_clear_repeats}")
-        for name in ("failsafe_decel_mps2", "speed_cap_mps", "go_accel_mps2",
-                     "turn_decel_mps2", "min_glide_mps"):
+        for name in ("failsafe_decel_mps2", "min_glide_mps"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         if self.stop_margin_m < 0:
@@ -94,27 +106,21 @@ class VehicleAgent:
         config: VehicleAgentConfig,
         step_ns: int,
         spawn_k: int,
-        turns: dict[tuple[str, str], str],
-        reservation_required: bool = False,
-        line_speeds: dict[tuple[str, str], float] | None = None,
-        turn_lanes: frozenset[tuple[str, str]] | None = None,
+        junction: JunctionKnowledge,
+        crossing: Crossing = "light",
     ) -> None:
-        """reservation_required: the junction is unsignalled; cross only on a reservation.
-        turns, line_speeds: the junction's map, per (inbound edge, outbound edge): the turn,
-        and the speed limit of its path through the junction (0 or none: the approach's).
-        turn_lanes: the (inbound lane, outbound edge) pairs its movements start from (none:
-        every lane leads everywhere)."""
+        """junction: the junction's map, as the vehicle knows it; crossing: how it crosses."""
         self.agent_id = spawn.vehicle_id
         self.spawn = spawn
         self.config = config
+        self.limits = spawn.limits
+        self.crossing: Crossing = crossing
         self.radio = Radio(spawn.vehicle_id, self.station_type)
-        self._turns = turns
-        self._line_speeds = line_speeds or {}
-        self._turn_lanes = turn_lanes
+        self.junction = junction
         self._step_ns = step_ns
         self._beacon_every = every_n_steps(1.0 / config.beacon_hz, step_ns)
         self._beacon_phase = spawn_k % self._beacon_every
-        self.signal: SignalState | None = None
+        self.signal: SignalState | None = None  # the newest light heard (by send time)
         self.reservation: Reservation | None = None
         self._commanded_speed_mps = -1.0  # -1: SUMO drives (its default)
         self._intent_lane = ""
@@ -122,15 +128,13 @@ class VehicleAgent:
         self._line_speed_mps = 0.0  # of the movement ahead (0: the approach's limit)
         self._lane_leads_on = True  # the lane it is on leads to its next edge
         self._void_rev = -1  # reservations up to this revision were given up
-        self.reservation_required = reservation_required
+        self.reservation_required = crossing == "reservation"
+        self._light_timeout_ns = s_to_ns(config.vtl_pic.light_timeout_s)
+        self._displayed: str | None = None  # what it last said its display shows
         self._modes_sent = False
         self._in_failsafe = False
         self._failsafe_counted = False
         self._committed = False  # late on its plan and unable to stop: crosses at speed
-
-    @property
-    def fixed_xy(self) -> tuple[float, float] | None:
-        return None
 
     def step(self, step: StepInput) -> StepOutput:
         out = StepOutput()
@@ -146,7 +150,8 @@ class VehicleAgent:
 
     def receive(self, frame: Frame, state: VehicleState | None = None, t_ns: int = 0) -> None:
         if isinstance(frame, SignalState):
-            self.signal = frame
+            if frame.tls_id == self.junction.tls_id and _newer(frame, self.signal):
+                self.signal = frame
         elif (
             isinstance(frame, Reservation)
             and self.agent_id in frame.dest
@@ -159,7 +164,7 @@ class VehicleAgent:
         """Whether the vehicle can still be as late as a newer reservation asks.
 
         One that can no longer stop before the line, braking as hard as it can
-        (turn_decel_mps2, the type's decel), and is asked to be later than that braking
+        (its type's decel), and is asked to be later than that braking
         leaves it would only crawl into the junction: it keeps the reservation it drives,
         and its beacons go on reporting that one, so that the ITC keeps it binding. (The
         ITC refuses such a change itself, but it decides on beacons that may be old.)
@@ -168,7 +173,7 @@ class VehicleAgent:
         held = self.valid_reservation(t_ns)
         if not self.reservation_required or held is None or d < 0:
             return True
-        latest_s = latest_arrival(d, state.speed_mps, self.config.turn_decel_mps2)
+        latest_s = latest_arrival(d, state.speed_mps, self.limits.decel_mps2)
         return self._own_time_ns(frame) <= t_ns + latest_s * NS_PER_S
 
     def _own_time_ns(self, res: Reservation) -> int:
@@ -182,8 +187,11 @@ class VehicleAgent:
                        and res.revision > self._void_rev) else None
 
     def obey(self, step: StepInput, state: VehicleState, out: StepOutput) -> None:
-        if self.reservation_required:
+        if self.crossing == "reservation":
             wanted = self._reserved_speed(step, state, out)
+        elif self.crossing == "virtual-light":
+            self._show(step, state, out)
+            return
         else:
             res = self.valid_reservation(step.t_ns)
             wanted = res.target_speed_mps if res is not None else -1.0
@@ -225,7 +233,8 @@ class VehicleAgent:
                 self._in_failsafe = False
                 self._failsafe_counted = False
                 return self._arrival_speed(d, state.speed_mps, (my_t - step.t_ns) / NS_PER_S,
-                                           self._line_speed(state.lane_id))
+                                           self._line_speed(state.lane_id),
+                                           self._cap(state.lane_id))
             cannot_stop = stop_speed(d - cfg.stop_margin_m,
                                      cfg.failsafe_decel_mps2) < state.speed_mps
             if cannot_stop and (self._committed or not self._in_failsafe):
@@ -234,17 +243,18 @@ class VehicleAgent:
                 # shortest time; the ITC sees it in the beacons and keeps the junction
                 # clear for it. (A car already braking for the line keeps braking.)
                 self._committed = True
-                return cfg.speed_cap_mps
+                return self._cap(state.lane_id)
             # Able to stop again (SUMO held it back: a car ahead, a lane change), it does:
             # a late car that has come to a halt is not let into the junction on its own.
             self._committed = False
         return self._failsafe_speed(step, state, d, out)
 
-    def _arrival_speed(self, d: float, v: float, to_go_s: float, line_speed: float) -> float:
+    def _arrival_speed(self, d: float, v: float, to_go_s: float, line_speed: float,
+                       cap: float) -> float:
         """Speed now so as to reach the line at the reserved time, never before it.
 
         An early vehicle glides (kinematics.glide_speed): the constant speed from which
-        changing to the line's speed at the last moment (go_accel up to the cap, or SUMO's
+        changing to the line's speed at the last moment (its accel up to the cap, or SUMO's
         braking for a turn's lower `line_speed`) reaches the line at the reserved time, so
         it crosses at speed without stopping. When that glide would be slower than
         `min_glide_mps` it waits instead: the highest speed from which even full
@@ -252,7 +262,7 @@ class VehicleAgent:
         need be, then accelerates). A late one goes at the cap.
         """
         cfg = self.config
-        a, cap, b = cfg.go_accel_mps2, cfg.speed_cap_mps, cfg.turn_decel_mps2
+        a, b = self.limits.accel_mps2, self.limits.decel_mps2
         at_line = line_speed if 0 < line_speed < cap else cap
         if to_go_s <= time_to_line(d, v, a, cap, at_line, b):
             return cap
@@ -263,12 +273,9 @@ class VehicleAgent:
 
     def _failsafe_speed(self, step: StepInput, state: VehicleState, d: float,
                         out: StepOutput) -> float:
-        """No valid reservation (never received, lost, expired, missed): stop before the line."""
-        cfg = self.config
-        wanted = min(cfg.speed_cap_mps,
-                     stop_speed(d - cfg.stop_margin_m, cfg.failsafe_decel_mps2))
-        if wanted < _CREEP_MPS:
-            wanted = 0.0
+        """No valid reservation (never received, lost, expired, missed): stop before the
+        line, counted once per episode."""
+        wanted = self._stop_speed(state, d)
         self._in_failsafe = True
         if wanted == 0.0 and state.speed_mps < _HALT_MPS and not self._failsafe_counted:
             self._failsafe_counted = True  # one stop per episode without a reservation
@@ -276,6 +283,59 @@ class VehicleAgent:
                                      data={"dist_m": d, "had_reservation":
                                            self.reservation is not None}))
         return wanted
+
+    def _stop_speed(self, state: VehicleState, d: float) -> float:
+        """The speed now from which braking at failsafe_decel ends before the line."""
+        cfg = self.config
+        wanted = min(self._cap(state.lane_id),
+                     stop_speed(d - cfg.stop_margin_m, cfg.failsafe_decel_mps2))
+        return 0.0 if wanted < _CREEP_MPS else wanted
+
+    def _cap(self, lane_id: str) -> float:
+        """The highest speed it drives on this lane: its top speed, under the lane's limit."""
+        return self.limits.cap_mps(self.junction.lane_speeds_mps.get(lane_id, 0.0))
+
+    # -- under a virtual light (vtl-pic) ---------------------------------------------
+    def light_state(self, t_ns: int) -> tuple[str, int] | None:
+        """(link states, time of the next change) of the light it obeys: the newest it has
+        heard, while it is live (heard within light_timeout_s); None when it has none."""
+        heard = self.signal
+        if heard is None or t_ns - heard.send_t_ns > self._light_timeout_ns:
+            return None
+        return heard.state, heard.next_change_t_ns
+
+    def display(self, t_ns: int) -> str:
+        """What its in-vehicle display shows now: the light it obeys, a green whose
+        announced end has passed (no newer frame heard) shown as the yellow it has turned
+        into by then; "" when it has no live light."""
+        light = self.light_state(t_ns)
+        if light is None:
+            return ""
+        shown, ends_ns = light
+        if ends_ns != HELD and t_ns >= ends_ns:
+            shown = shown.replace("G", "y").replace("g", "y")
+        return shown
+
+    def without_light(self, t_ns: int, shown: str) -> bool:
+        """Whether it is held for want of a light (a halt then is a fail-safe stop)."""
+        return not shown
+
+    def _show(self, step: StepInput, state: VehicleState, out: StepOutput) -> None:
+        """Under a virtual light: say what its display shows when that changes (the run
+        makes SUMO's signal head show each lane's front vehicle's display: it stops at its
+        red, as at a light), and count a halt before the line with no live light."""
+        shown = self.display(step.t_ns)
+        if shown != self._displayed:
+            self._displayed = shown
+            out.commands.append(SetDisplay(vehicle_id=self.agent_id, state=shown))
+        d = state.dist_to_stop_m
+        if d < 0 or not self.without_light(step.t_ns, shown):
+            self._failsafe_counted = False
+        elif (state.speed_mps < _HALT_MPS and d <= _STOPPED_AT_LINE_M
+              and not self._failsafe_counted):
+            self._failsafe_counted = True  # one stop per episode without a live light
+            out.logs.append(AgentLog(agent_id=self.agent_id, topic="failsafe", data={
+                "dist_m": d, "had_light": self.signal is not None}))
 
     def next_edge(self, state: VehicleState) -> str:
         return self._intent(state.lane_id)[0]
@@ -299,12 +359,13 @@ class VehicleAgent:
             next_edge = ""
             if edge in route and route.index(edge) + 1 < len(route):
                 next_edge = route[route.index(edge) + 1]
+            junction = self.junction
             self._intent_lane = lane_id
-            self._intent_value = (next_edge, self._turns.get((edge, next_edge), ""))
-            self._line_speed_mps = self._line_speeds.get((edge, next_edge), 0.0)
-            self._lane_leads_on = (self._turn_lanes is None
-                                   or (edge, next_edge) not in self._turns
-                                   or (lane_id, next_edge) in self._turn_lanes)
+            self._intent_value = (next_edge, junction.turns.get((edge, next_edge), ""))
+            self._line_speed_mps = junction.line_speeds.get((edge, next_edge), 0.0)
+            self._lane_leads_on = (junction.turn_lanes is None
+                                   or (edge, next_edge) not in junction.turns
+                                   or (lane_id, next_edge) in junction.turn_lanes)
         return self._intent_value
 
     def beacon(self, t_ns: int, state: VehicleState) -> Beacon:
@@ -323,3 +384,11 @@ class VehicleAgent:
             length_m=self.spawn.length_m,
             reservation_rev=res.revision if (res := self.valid_reservation(t_ns)) else -1,
         )
+
+
+def _newer(frame: SignalState, known: SignalState | None) -> bool:
+    """Whether a light frame is newer than the one known: a later send time; of two sent
+    at once, the smaller sender's (the rule by which two leaders settle)."""
+    if known is None:
+        return True
+    return (frame.send_t_ns, known.sender_id) > (known.send_t_ns, frame.sender_id)

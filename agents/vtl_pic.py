@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from agents.junction import JunctionKnowledge
 from agents.vehicle import VehicleAgent, VehicleAgentConfig
 from agents.virtual_light import LightPlan, VirtualLight, VtlPicConfig
 from comms.agent import StepInput, StepOutput
@@ -265,8 +266,11 @@ class VtlPicRole:
 class VtlPicVehicle(VehicleAgent):
     """A car at a vtl-pic junction: beacons, hears its neighbours, leads when elected.
 
-    It obeys the light that SUMO shows at the junction, which is the display of the
-    leader's last broadcast (itc/vtl_pic.py): it sends no speed commands of its own.
+    It obeys the light it knows itself (agents.vehicle, crossing "virtual-light"): the
+    newest it has heard, or the one it runs while it leads. A leader whose own approach
+    has turned green and that has named a successor keeps its own approach red until it
+    hears the successor's light: the others obey the light they hear, so a leader goes
+    only on a light that reaches them too, or when nobody waits on a red approach.
     """
 
     # Always: the light and the EVs (an EV's beacon past the line ends its service);
@@ -275,10 +279,10 @@ class VtlPicVehicle(VehicleAgent):
     NEAR: tuple[str, ...] = ("SignalState", "EvRequest", "EvClear", "Beacon")
 
     def __init__(self, spawn: Spawn, config: VehicleAgentConfig, step_ns: int, spawn_k: int,
-                 turns: dict[tuple[str, str], str], jmap: JunctionMap,
-                 pic: VtlPicConfig) -> None:
-        super().__init__(spawn, config, step_ns, spawn_k, turns)
+                 junction: JunctionKnowledge, jmap: JunctionMap, pic: VtlPicConfig) -> None:
+        super().__init__(spawn, config, step_ns, spawn_k, junction, "virtual-light")
         self.role = VtlPicRole(spawn.vehicle_id, jmap, pic, spawn_k * step_ns)
+        self._holding_since_ns: int | None = None  # since when it holds its green back
         self.listens = self.NEAR  # until its first step says where it is
 
     def receive(self, frame: Frame, state: VehicleState | None = None, t_ns: int = 0) -> None:
@@ -287,6 +291,29 @@ class VtlPicVehicle(VehicleAgent):
             return
         super().receive(frame, state, t_ns)
         self.role.receive(frame)
+
+    def light_state(self, t_ns: int) -> tuple[str, int] | None:
+        """The light it runs while it leads (with its own green held back while it hands
+        over), else the newest it has heard."""
+        light = self.role.light
+        if light is None:
+            self._holding_since_ns = None
+            return super().light_state(t_ns)
+        shown = light.shown
+        if self.role.successor is not None and any(c in "Gg" for c in shown):
+            shown = "".join("r" if c in "Gg" else c for c in shown)
+            if self._holding_since_ns is None:
+                self._holding_since_ns = t_ns
+        else:
+            self._holding_since_ns = None
+        return shown, light.ends_ns
+
+    def without_light(self, t_ns: int, shown: str) -> bool:
+        """Also when, handing over, it has waited for its successor's light for longer
+        than a light lives (light_timeout_s): nobody it could hand over to hears it."""
+        held = self._holding_since_ns
+        return super().without_light(t_ns, shown) or (
+            held is not None and t_ns - held > self._light_timeout_ns)
 
     def step(self, step: StepInput) -> StepOutput:
         out = super().step(step)

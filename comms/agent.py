@@ -37,9 +37,4 @@ class Agent(Protocol):
     # the host reports the change and the air applies it from that step's frames on.
     listens: tuple[str, ...]
 
-    @property
-    def fixed_xy(self) -> tuple[float, float] | None:
-        """Position of a stationary agent (road-side unit); None for vehicles."""
-        ...
-
     def step(self, step: StepInput) -> StepOutput: ...

@@ -40,6 +40,7 @@ class Approach(msgspec.Struct, frozen=True, kw_only=True):
     length_m: float  # length of the inbound edge up to its stop line
     heading_deg: float  # direction of travel towards the junction, SUMO convention (0 = north)
     axis: str  # "NS" or "EW": which of the two signal groups the approach belongs to
+    speed_mps: float = 0.0  # the highest speed limit of its lanes (0: not known)
 
 
 class JunctionMap(msgspec.Struct, frozen=True, kw_only=True):

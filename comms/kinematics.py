@@ -10,6 +10,31 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
+import msgspec
+
+
+class VehicleLimits(msgspec.Struct, frozen=True, kw_only=True):
+    """What a vehicle can do, by its type's specification: its acceleration, its braking
+    (the hardest it does in normal driving, SUMO's decel) and its top speed. A vehicle
+    knows its own; the ITC knows the fleet's (the lowest acceleration, the hardest
+    braking and the highest top speed of its types)."""
+
+    accel_mps2: float
+    decel_mps2: float
+    max_speed_mps: float
+
+    def cap_mps(self, limit_mps: float) -> float:
+        """The highest speed it drives under a speed limit (0: no limit known)."""
+        return min(self.max_speed_mps, limit_mps) if limit_mps > 0 else self.max_speed_mps
+
+
+def fleet_limits(types: list[VehicleLimits]) -> VehicleLimits:
+    """The limits a plan for any of these types can count on."""
+    return VehicleLimits(accel_mps2=min(t.accel_mps2 for t in types),
+                         decel_mps2=max(t.decel_mps2 for t in types),
+                         max_speed_mps=max(t.max_speed_mps for t in types))
+
+
 _BISECT_STEPS = 16  # speeds to within vmax / 65536 (0.0002 m/s at 50 km/h)
 
 

@@ -14,10 +14,12 @@ from typing import Any, Union
 import msgspec
 
 from comms.frames import AnyFrame, StationType
+from comms.kinematics import VehicleLimits
 
 # 2: Done.listening (listen sets that change during a run); 3: the SetLaneChangeMode command;
 # 4: no Done.joined or Done.left (who is on the air comes from the simulation and the
-# scenario; a host only says what its agents listen to, a new agent's first set included)
+# scenario; a host only says what its agents listen to, a new agent's first set included);
+# Spawn.limits (the vehicle's own acceleration, braking and top speed); SetDisplay
 PROTOCOL_VERSION = 4
 
 
@@ -39,13 +41,15 @@ class VehicleState(msgspec.Struct, frozen=True, array_like=True):
 
 
 class Spawn(msgspec.Struct, frozen=True, kw_only=True):
-    """A vehicle that departed in this step: its agent is to be created."""
+    """A vehicle that departed in this step: its agent is to be created, knowing its own
+    type's specification."""
 
     vehicle_id: str
     type_id: str
     station_type: StationType
     route: tuple[str, ...]
     length_m: float
+    limits: VehicleLimits
 
 
 class Delivery(msgspec.Struct, frozen=True, kw_only=True):
@@ -96,7 +100,15 @@ class SetLight(msgspec.Struct, frozen=True, kw_only=True, tag=True):
     state: str
 
 
-AnyCommand = Union[SetSpeed, SetSpeedMode, SetLaneChangeMode, SetLight]  # noqa: UP007
+class SetDisplay(msgspec.Struct, frozen=True, kw_only=True, tag=True):
+    """What a vehicle's in-vehicle display shows of a virtual light: the link-state string
+    it obeys ("": no live light, so it must stop before the line)."""
+
+    vehicle_id: str
+    state: str
+
+
+AnyCommand = Union[SetSpeed, SetSpeedMode, SetLaneChangeMode, SetLight, SetDisplay]  # noqa: UP007
 
 
 class Listening(msgspec.Struct, frozen=True, kw_only=True):

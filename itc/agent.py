@@ -27,10 +27,6 @@ class ItcAgent:
         self._heard: int | None = None
         self._shown_light: str | None = None
 
-    @property
-    def fixed_xy(self) -> tuple[float, float] | None:
-        return self._xy
-
     def step(self, step: StepInput) -> StepOutput:
         self.view.update(step.t_ns, step.inbox)
         decision = self.controller.step(self.view, self.radio, self._xy)

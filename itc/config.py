@@ -80,17 +80,15 @@ class ItcConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     zone_margin_m: float = 1.0  # added before and after each conflict zone of two paths
     plan_slack_s: float = 0.5  # a slot is never earlier than the earliest arrival + this
     late_tolerance_s: float = 0.5  # a member may enter this long after its own time
-    # The fleet's limits the planner assumes (SUMO passenger defaults; EV the same).
-    plan_accel_mps2: float = 2.6
-    plan_decel_mps2: float = 3.0  # comfortable braking for plans (vehicles can do 4.5)
-    plan_max_speed_mps: float = 13.89  # the lane speed limit of the generated junction
-    # The fleet's hardest braking (SUMO passenger decel). A turn's internal lanes are slower
+    # The fleet's limits (the lowest acceleration, the hardest braking, the top speed) are
+    # not set here: the ITC is told them from the vehicle types (kinematics.fleet_limits),
+    # and caps the speed by the approaches' limits. A turn's internal lanes are slower
     # (netconvert: ~6.5 m/s right, ~9.3 m/s left) and SUMO brakes a turning vehicle to that
-    # speed before the line at this rate: its soonest arrival is planned so. A vehicle early
-    # for its slot brakes at up to this rate to wait (to a halt at worst) and accelerates
-    # to the line at plan_accel_mps2: the lowest speed at the line a slot counts on
-    # (kinematics.line_speed_floor) assumes the longest such braking.
-    plan_vehicle_decel_mps2: float = 4.5
+    # speed before the line at the hardest braking: its soonest arrival is planned so. A
+    # vehicle early for its slot brakes at up to that rate to wait (to a halt at worst)
+    # and accelerates to the line at the lowest acceleration: the lowest speed at the line
+    # a slot counts on (kinematics.line_speed_floor) assumes the longest such braking.
+    plan_decel_mps2: float = 3.0  # comfortable braking for plans (vehicles can do 4.5)
     # A platoon is first planned once its leader could reach the line within this time:
     # deciding later sees more platoons at once (better batching) and still leaves the
     # vehicle time before its fail-safe braking would begin (~30 m at 50 km/h).
@@ -108,8 +106,7 @@ class ItcConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
 
     def __post_init__(self) -> None:
         _positive(self, "zone_radius_m", "view_timeout_s", "spat_interval_s", "merge_gap_m",
-                  "member_headway_s", "plan_accel_mps2", "plan_decel_mps2",
-                  "plan_max_speed_mps", "plan_vehicle_decel_mps2", "reservation_refresh_s",
+                  "member_headway_s", "plan_decel_mps2", "reservation_refresh_s",
                   "ev_timeout_s", "grant_horizon_s")
         if not 1 <= self.max_platoon_size <= 50:
             raise ValueError(f"max_platoon_size must be within [1, 50], got "

@@ -21,11 +21,10 @@ from dataclasses import dataclass
 from comms.frames import Beacon, EvAck, Frame, SignalState
 from comms.junction_map import JunctionMap
 from comms.radio import Radio
-from comms.signal_groups import approach_state
+from comms.signal_groups import AXES, approach_state, axis_state
 from comms.units import NS_PER_S, s_to_ns
 from itc.config import EtlsaConfig, ItcConfig
 from itc.controller import Decision
-from itc.signals import AXES, axis_state
 from itc.view import ItcView
 
 HALT_MPS = 0.1  # SUMO's waiting threshold: a vehicle slower than this is waiting

@@ -11,10 +11,10 @@ from dataclasses import dataclass
 from comms.frames import SignalState
 from comms.junction_map import JunctionMap
 from comms.radio import Radio
+from comms.signal_groups import AXES, axis_state
 from comms.units import s_to_ns
 from itc.config import ItcConfig
 from itc.controller import Decision
-from itc.signals import AXES, axis_state
 from itc.view import ItcView
 
 

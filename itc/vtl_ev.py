@@ -14,9 +14,9 @@ Each step, as a pipeline (the paper's Algorithm 2, without its known flaws):
    members' beacons confirm its revision; a slot that was sent binds (blocks
    conflicting movements) until every member confirmed a newer one.
 
-The junction is unsignalled: the light shows green on every link and the vehicles
-ignore SUMO's right of way there, so SUMO arbitrates nothing and counts every
-collision.
+The junction is unsignalled: its light, if it has one, shows green on every link for the
+whole run (set by the run, sim.controllers) and the vehicles ignore SUMO's right of way
+there, so SUMO arbitrates nothing and counts every collision.
 """
 
 from __future__ import annotations
@@ -26,13 +26,13 @@ from dataclasses import dataclass, replace
 from comms import kinematics as kin
 from comms.frames import EvAck, Frame, Reservation
 from comms.junction_map import JunctionMap
+from comms.kinematics import VehicleLimits
 from comms.radio import Radio
 from comms.units import NS_PER_S, ns_to_s, s_to_ns
 from itc.config import ItcConfig
 from itc.controller import Decision
 from itc.platoons import Platoon, PlatoonBook, Track
 from itc.reservations import Motion, ReservationTable, Slot
-from itc.signals import link_count
 from itc.view import ItcView
 
 _EPS_S = 0.1  # smallest time-to-arrival used to derive a speed
@@ -59,12 +59,20 @@ class _Ev:
 class VtlEvController:
     name = "vtl-ev"
 
-    def __init__(self, jmap: JunctionMap, config: ItcConfig, step_ns: int) -> None:
+    def __init__(self, jmap: JunctionMap, config: ItcConfig, step_ns: int,
+                 fleet: VehicleLimits) -> None:
+        """fleet: what the ITC knows of every vehicle that may come (kinematics.fleet_limits):
+        the lowest acceleration, the hardest braking, the highest top speed; a vehicle's
+        speed is capped by its approach's limit too (the map's)."""
         self.jmap = jmap
         self.cfg = config
+        self._accel = fleet.accel_mps2  # a plan counts on no more acceleration than this
+        self._brake = fleet.decel_mps2  # and on no harder braking (SUMO's, for a turn)
+        road_mps = max((a.speed_mps for a in jmap.approaches), default=0.0)
+        self._cap = fleet.cap_mps(road_mps)  # and on no vehicle faster than this
         self.book = PlatoonBook(config.max_platoon_size, config.merge_gap_m, config.split_gap_m)
         self.table = ReservationTable(jmap, s_to_ns(config.clearance_buffer_s), Motion(
-            cap_mps=config.plan_max_speed_mps, accel_mps2=config.plan_accel_mps2,
+            cap_mps=self._cap, accel_mps2=self._accel,
             late_ns=s_to_ns(config.late_tolerance_s), vehicle_length_m=_VEHICLE_LENGTH_M,
             margin_m=config.zone_margin_m))
         self._by_lane = {(m.from_lane, m.to_edge): m.index for m in jmap.movements}
@@ -73,7 +81,7 @@ class VtlEvController:
         # gap take at the lower speed.
         spacing_m = _VEHICLE_LENGTH_M + _MIN_GAP_M
         self._headway = [config.member_headway_s + spacing_m * (
-            1.0 / self.table.cap_of(m.index) - 1.0 / config.plan_max_speed_mps)
+            1.0 / self.table.cap_of(m.index) - 1.0 / self._cap)
             for m in jmap.movements]
         self._revision = 0
         self._last_sent: dict[str, tuple[int, int]] = {}  # platoon -> (revision, t_ns)
@@ -81,7 +89,6 @@ class VtlEvController:
         self._acked: dict[str, int] = {}  # EV -> seq of the last EvRequest acknowledged
         self._crossing: set[str] = set()  # platoons of which a member crossed the line
         self._member_crossed: set[str] = set()
-        self._light_shown = False
         self.ended: list[dict[str, object]] = []  # platoons ended since the last step
         self._tracks_now: dict[str, Track] = {}
         self._far_evs: dict[str, Track] = {}  # EVs heard beyond the zone, on a known path
@@ -203,9 +210,8 @@ class VtlEvController:
 
     def _after_crossing(self, slot: Slot, t_ns: int) -> Slot:
         """The block left by a platoon whose last member has just crossed the stop line."""
-        cfg = self.cfg
         path_m = self.jmap.movements[slot.movement].length_m + _VEHICLE_LENGTH_M
-        through_s = kin.time_to_cover(path_m, 0.0, cfg.plan_accel_mps2,
+        through_s = kin.time_to_cover(path_m, 0.0, self._accel,
                                       self.table.cap_of(slot.movement))
         end = min(slot.clear_ns, t_ns + s_to_ns(through_s))
         return replace(slot, arrive_ns=min(slot.arrive_ns, t_ns), clear_ns=max(end, t_ns))
@@ -248,10 +254,9 @@ class VtlEvController:
     def _reach_s(self, track: Track) -> float:
         """Soonest the vehicle can be at the stop line, from its beacon (planner's limits),
         braking for its movement's lower speed at the line if it turns."""
-        cfg = self.cfg
-        return kin.time_to_line(track.dist_m, track.speed_mps, cfg.plan_accel_mps2,
-                                cfg.plan_max_speed_mps, self.table.cap_of(track.movement),
-                                cfg.plan_vehicle_decel_mps2)
+        return kin.time_to_line(track.dist_m, track.speed_mps, self._accel,
+                                self._cap, self.table.cap_of(track.movement),
+                                self._brake)
 
     def _late(self, track: Track, due_ns: int, t_ns: int) -> bool:
         """The vehicle cannot be at the line within the late tolerance of its time any more:
@@ -311,7 +316,7 @@ class VtlEvController:
                 at_line = t_ns + s_to_ns(reach)
                 slow = min(grown.slow_mps, tr.speed_mps)
                 path_m = self.jmap.movements[slot.movement].length_m + tr.length_m
-                cross_s = kin.time_to_cover(path_m, slow, cfg.plan_accel_mps2,
+                cross_s = kin.time_to_cover(path_m, slow, self._accel,
                                             self.table.cap_of(slot.movement))
                 grown = replace(grown, last_arrive_ns=max(grown.last_arrive_ns, at_line),
                                 slow_mps=slow, clear_ns=max(
@@ -352,10 +357,10 @@ class VtlEvController:
         # Never early, a member reaches the line at no less than its floor (kinematics):
         # the slowest member's floor bounds every exit.
         slow = min(kin.line_speed_floor(tracks[v].dist_m, tracks[v].speed_mps,
-                                        cfg.plan_accel_mps2, cfg.plan_vehicle_decel_mps2, cap)
+                                        self._accel, self._brake, cap)
                    for v in members)
         path_m = self.jmap.movements[platoon.movement].length_m + last.length_m
-        cross_s = kin.time_to_cover(path_m, slow, cfg.plan_accel_mps2, cap)
+        cross_s = kin.time_to_cover(path_m, slow, self._accel, cap)
         clear_ns = last_ns + s_to_ns(cfg.late_tolerance_s + cross_s)
         return Slot(platoon.movement, arrive_ns, last_ns, clear_ns, h_ns, -1,
                     tuple(members), slow)
@@ -535,7 +540,7 @@ class VtlEvController:
             frames.append(radio.frame(
                 Reservation, t_ns, xy, dest=slot.members,
                 platoon_id=pid, arrive_t_ns=slot.arrive_ns, clear_t_ns=slot.clear_ns,
-                target_speed_mps=min(leader.dist_m / to_go_s, self.cfg.plan_max_speed_mps),
+                target_speed_mps=min(leader.dist_m / to_go_s, self._cap),
                 valid_until_ns=slot.clear_ns + s_to_ns(self.cfg.late_tolerance_s),
                 revision=slot.revision, headway_ns=slot.headway_ns,
                 late_tolerance_ns=s_to_ns(self.cfg.late_tolerance_s),
@@ -547,9 +552,6 @@ class VtlEvController:
     def step(self, view: ItcView, radio: Radio, xy: tuple[float, float]) -> Decision:
         t = view.t_ns
         decision = Decision()
-        if not self._light_shown and self.jmap.tls_id:
-            self._light_shown = True
-            decision.light_state = "G" * link_count(self.jmap)  # unsignalled: no phases
         tracks = self._tracks(view)
         self._tracks_now, self._t_now = tracks, t
         ev_arrived = self._update_evs(view, tracks, radio, xy, decision.frames)

@@ -19,6 +19,7 @@ import msgspec
 
 from agents.vehicle import VehicleAgentConfig
 from comms.channel import ChannelConfig
+from comms.kinematics import VehicleLimits, fleet_limits
 from comms.units import s_to_ns
 from itc.config import ItcConfig
 from sim.controllers import controller_names
@@ -73,53 +74,6 @@ FLEETS: dict[str, dict[str, float]] = {
     "cav": {},
     "human": {"sigma": 0.5, "speed_dev": 0.1, "action_step_s": 1.0},
 }
-
-
-def _check_vtl_ev_fleet(cfg: RunConfig) -> None:
-    """The vtl-ev planner bounds every slot with the fleet it assumes (`itc.plan_*`), and
-    the vehicles drive to their slots with `agents.*`: both must hold for the vehicles
-    the demand makes, or the results are wrong without a sign of it (seen: vehicles with
-    an accel of 1.8 m/s^2 under the plan's 2.6 gave 337 pcu/lane/h instead of 492)."""
-    itc, agents = cfg.itc, cfg.agents
-    if agents.speed_cap_mps > itc.plan_max_speed_mps:
-        raise ValueError(
-            f"agents.speed_cap_mps ({agents.speed_cap_mps}) must not exceed "
-            f"itc.plan_max_speed_mps ({itc.plan_max_speed_mps}): the ITC's slots assume no "
-            "vehicle is faster; raise itc.plan_max_speed_mps with it")
-    limit = cfg.scenario.speed_limit_mps
-    if not cfg.network.net_file and limit > agents.speed_cap_mps:
-        raise ValueError(
-            f"scenario.speed_limit_mps ({limit}) is above agents.speed_cap_mps "
-            f"({agents.speed_cap_mps}): vtl-ev's vehicles would be held below the limit; set "
-            f"agents.speed_cap_mps and itc.plan_max_speed_mps to {limit} as well")
-    types = [(name, getattr(cfg.demand, name)) for name in ("car", "ev")]
-    for name, vtype in types:
-        if vtype.accel_mps2 < itc.plan_accel_mps2:
-            raise ValueError(
-                f"demand.{name}.accel_mps2 ({vtype.accel_mps2}) is below "
-                f"itc.plan_accel_mps2 ({itc.plan_accel_mps2}): the ITC would plan on "
-                f"acceleration the vehicles do not have; set itc.plan_accel_mps2 and "
-                f"agents.go_accel_mps2 to {vtype.accel_mps2}")
-        if vtype.decel_mps2 > itc.plan_vehicle_decel_mps2:
-            raise ValueError(
-                f"demand.{name}.decel_mps2 ({vtype.decel_mps2}) is above "
-                f"itc.plan_vehicle_decel_mps2 ({itc.plan_vehicle_decel_mps2}): the ITC's "
-                f"lowest speeds at the line assume no vehicle brakes harder; set "
-                f"itc.plan_vehicle_decel_mps2 and agents.turn_decel_mps2 to {vtype.decel_mps2}")
-    # The vehicles time their arrivals with these, one value for every type: late when they
-    # accelerate less (seen: 49.5 pcu/lane/h with 1.8 m/s^2 under 2.6), early when more.
-    for name, vtype in types:
-        if vtype.accel_mps2 != agents.go_accel_mps2:
-            raise ValueError(
-                f"agents.go_accel_mps2 ({agents.go_accel_mps2}) is not "
-                f"demand.{name}.accel_mps2 ({vtype.accel_mps2}): vtl-ev's vehicles time their "
-                f"arrivals with it; set it to {vtype.accel_mps2} (car and EV accel must match)")
-        if vtype.decel_mps2 != agents.turn_decel_mps2:
-            raise ValueError(
-                f"agents.turn_decel_mps2 ({agents.turn_decel_mps2}) is not "
-                f"demand.{name}.decel_mps2 ({vtype.decel_mps2}): vtl-ev's vehicles time their "
-                f"braking for a turn with it; set it to {vtype.decel_mps2} (car and EV decel "
-                "must match)")
 
 
 class RunConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -184,8 +138,11 @@ class RunConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
                 f"itc.zone_radius_m ({self.itc.zone_radius_m}) must be below "
                 f"scenario.leg_length_m ({self.scenario.leg_length_m})"
             )
-        if self.controller == "vtl-ev":
-            _check_vtl_ev_fleet(self)
+
+    def fleet_limits(self) -> VehicleLimits:
+        """What the ITC is told of the vehicles that may come: the types' lowest
+        acceleration, hardest braking and highest top speed (kinematics.fleet_limits)."""
+        return fleet_limits([t.limits() for t in (self.demand.car, self.demand.ev)])
 
     def volume_profile(self) -> VolumeProfile:
         """The profile the run plays: the named one, with `volumes_pcu_per_lane_h` if set."""
@@ -298,21 +255,20 @@ def load_file(path: Path) -> dict[str, Any]:
 
 def apply_fleet(data: dict[str, Any]) -> dict[str, Any]:
     """A copy of `data` with the fleet's driver model filled into every vehicle type
-    where the field is not set explicitly."""
+    where the field is not set explicitly, on top of the type's own defaults (the EV's
+    differ from the car's: a table that sets one EV field keeps the EV's others)."""
     fleet = data.get("fleet", "cav")
     preset = FLEETS.get(fleet) if isinstance(fleet, str) else None
-    if not preset:
-        return data  # "cav", or a bad value that validation reports
+    demand = data.get("demand", {})
+    if not isinstance(demand, dict) or (not preset and not {"car", "ev"} & set(demand)):
+        return data  # nothing to fill in, or a bad value that validation reports
     out = dict(data)
-    demand = out.get("demand", {})
-    if not isinstance(demand, dict):
-        return data
     demand = out["demand"] = dict(demand)
     defaults = msgspec.to_builtins(DemandConfig())  # each type's own defaults (the EV's differ)
     for type_key in ("car", "ev"):
         vtype = demand.get(type_key, {})
-        if isinstance(vtype, dict):
-            demand[type_key] = {**defaults[type_key], **preset, **vtype}
+        if isinstance(vtype, dict) and (preset or type_key in demand):
+            demand[type_key] = {**defaults[type_key], **(preset or {}), **vtype}
     return out
 
 

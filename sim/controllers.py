@@ -14,10 +14,13 @@ from dataclasses import dataclass
 from typing import Literal
 
 from agents.ev import EvAgent
+from agents.junction import Crossing, JunctionKnowledge
 from agents.vehicle import VehicleAgent, VehicleAgentConfig
 from agents.vtl_pic import VtlPicVehicle
 from comms.agent import Agent
 from comms.junction_map import JunctionMap
+from comms.kinematics import VehicleLimits
+from comms.signal_groups import link_count
 from comms.wire import Spawn
 from itc.actuated import SumoActuated
 from itc.agent import ItcAgent
@@ -26,16 +29,14 @@ from itc.controller import Controller
 from itc.etlsa import EtlsaController
 from itc.fixed import FixedTimeController
 from itc.vtl_ev import VtlEvController
-from itc.vtl_pic import VirtualLightDisplay
+from itc.vtl_pic import VirtualLightMonitor
 
-# How the vehicles cross: by a light they see (SUMO makes them obey the junction's
-# signal head), by a reservation from the ITC (an unsignalled junction: no valid slot,
-# no crossing), or by the virtual light that the cars run among themselves.
-Crossing = Literal["light", "reservation", "virtual-light"]
 # What the junction's signal head is: a physical light the ITC sets; SUMO's own program
-# (controller `actuated`); the display of the virtual light; dark (none: the ITC shows
-# green on every link so that SUMO arbitrates nothing).
-SignalHead = Literal["itc", "sumo", "display", "dark"]
+# (controller `actuated`); none (dark: SUMO shows green on every link, so that it
+# arbitrates nothing, and the vehicles cross by reservation); or the cars' own displays
+# (virtual: each car obeys the light it heard itself; SUMO's head shows, lane by lane,
+# the display of the car nearest the line, sim.sumo.driver).
+SignalHead = Literal["itc", "sumo", "dark", "virtual"]
 
 
 @dataclass(frozen=True)
@@ -46,21 +47,15 @@ class VehicleContext:
     agents: VehicleAgentConfig
     step_ns: int
 
-    @property
-    def turns(self) -> dict[tuple[str, str], str]:
-        return {(m.from_edge, m.to_edge): m.turn for m in self.jmap.movements}
-
-    @property
-    def line_speeds(self) -> dict[tuple[str, str], float]:
-        return {(m.from_edge, m.to_edge): m.speed_mps for m in self.jmap.movements}
-
-    @property
-    def turn_lanes(self) -> frozenset[tuple[str, str]]:
-        return frozenset((m.from_lane, m.to_edge) for m in self.jmap.movements)
-
 
 VehicleFactory = Callable[[Spawn, int], Agent]  # (spawn, step of departure) -> its agent
-ControllerFactory = Callable[[JunctionMap, ItcConfig, int], Controller]
+# (the junction's map, the ITC's config, the step in ns, the fleet's limits) -> controller
+ControllerFactory = Callable[[JunctionMap, ItcConfig, int, VehicleLimits], Controller]
+
+
+def _fleet_blind(cls: Callable[[JunctionMap, ItcConfig, int], Controller]) -> ControllerFactory:
+    """A controller that plans nothing on the vehicles' kinematics (a light)."""
+    return lambda jmap, config, step_ns, _fleet: cls(jmap, config, step_ns)
 
 
 @dataclass(frozen=True)
@@ -76,40 +71,48 @@ class ControllerSpec:
         """Whether the junction must have a traffic light (a signal head SUMO shows)."""
         return self.signal_head != "dark"
 
-    def itc_agent(self, jmap: JunctionMap, config: ItcConfig, step_ns: int) -> Agent:
+    def static_light(self, jmap: JunctionMap) -> str:
+        """What SUMO's signal head shows for the whole run, set at the start ("": it is
+        set during the run, by the ITC or by SUMO's own program)."""
+        if not jmap.tls_id:
+            return ""
+        if self.signal_head == "dark":
+            return "G" * link_count(jmap)
+        return ""
+
+    def itc_agent(self, jmap: JunctionMap, config: ItcConfig, step_ns: int,
+                  fleet: VehicleLimits) -> Agent:
         """The agent of the road-side unit."""
         if self.controller is None:
-            return VirtualLightDisplay(jmap)
-        return ItcAgent(jmap, self.controller(jmap, config, step_ns), config)
+            return VirtualLightMonitor(jmap)
+        return ItcAgent(jmap, self.controller(jmap, config, step_ns, fleet), config)
 
     def vehicle_factory(self, ctx: VehicleContext) -> VehicleFactory:
         """How a vehicle host makes the agent of each vehicle that departs."""
-        turns, line_speeds, turn_lanes = ctx.turns, ctx.line_speeds, ctx.turn_lanes
-        reservation = self.crossing == "reservation"
-        virtual = self.crossing == "virtual-light"
+        junction = JunctionKnowledge.from_map(ctx.jmap)
+        crossing = self.crossing
 
         def make(spawn: Spawn, k: int) -> Agent:
-            if virtual and spawn.station_type != "ev":
-                return VtlPicVehicle(spawn, ctx.agents, ctx.step_ns, k, turns, ctx.jmap,
+            if crossing == "virtual-light" and spawn.station_type != "ev":
+                return VtlPicVehicle(spawn, ctx.agents, ctx.step_ns, k, junction, ctx.jmap,
                                      ctx.agents.vtl_pic)
             cls = EvAgent if spawn.station_type == "ev" else VehicleAgent
-            return cls(spawn, ctx.agents, ctx.step_ns, k, turns, reservation, line_speeds,
-                       turn_lanes)
+            return cls(spawn, ctx.agents, ctx.step_ns, k, junction, crossing)
 
         return make
 
 
 CONTROLLERS: dict[str, ControllerSpec] = {spec.name: spec for spec in (
     ControllerSpec("fixed", "two-phase fixed-time light", "light", "itc",
-                   FixedTimeController),
+                   _fleet_blind(FixedTimeController)),
     ControllerSpec("actuated", "SUMO's own gap-actuated light, no radio", "light", "sumo",
-                   SumoActuated),
+                   _fleet_blind(SumoActuated)),
     ControllerSpec("etlsa", "adaptive light from beacons, EV pre-emption", "light", "itc",
-                   EtlsaController),
+                   _fleet_blind(EtlsaController)),
     ControllerSpec("vtl-ev", "platoons and reservations with EV priority, no signal phases",
                    "reservation", "dark", VtlEvController),
     ControllerSpec("vtl-pic", "a virtual light run by an elected car, EV priority",
-                   "virtual-light", "display", None),
+                   "virtual-light", "virtual", None),
 )}
 
 

@@ -6,11 +6,16 @@ from typing import Any
 
 from comms.frames import Beacon, EvAck, EvClear, EvRequest, Reservation, SignalState, StationType
 from comms.junction_map import Approach, JunctionMap, Movement
+from comms.kinematics import VehicleLimits
 from comms.wire import Spawn, VehicleState
 
 NS_PER_S = 1_000_000_000
 NS_PER_MS = 1_000_000
 STEP_NS = 100 * NS_PER_MS  # the default 0.1 s step
+# SUMO's passenger car (accel, decel) at the generated junction's 50 km/h: what a vehicle
+# is told of itself, and what the ITC is told of the fleet.
+CAR = VehicleLimits(accel_mps2=2.6, decel_mps2=4.5, max_speed_mps=13.89)
+FLEET = CAR
 
 # Four legs, one lane each; per approach the movements right, straight, left (SUMO link order).
 LEGS = (("N_in", "NS", 180.0), ("E_in", "EW", 270.0), ("S_in", "NS", 0.0), ("W_in", "EW", 90.0))
@@ -22,7 +27,7 @@ EXITS = {
     "W_in": {"r": "S_out", "s": "E_out", "l": "N_out"},
 }
 TURNS = ("r", "s", "l")
-# Link states written out by hand (not computed with itc.signals), 12 links:
+# Link states written out by hand (not computed with comms.signal_groups), 12 links:
 # N_in r s l | E_in r s l | S_in r s l | W_in r s l
 NS_GREEN = "GGgrrrGGgrrr"
 NS_YELLOW = "yyyrrryyyrrr"
@@ -117,9 +122,9 @@ def signal_state(seq: int = 0, t_ns: int = 0, state: str = NS_GREEN) -> SignalSt
 
 
 def spawn(vehicle_id: str = "v1", station: StationType = "car",
-          route: tuple[str, ...] = ("N_in", "S_out")) -> Spawn:
+          route: tuple[str, ...] = ("N_in", "S_out"), limits: VehicleLimits = CAR) -> Spawn:
     return Spawn(vehicle_id=vehicle_id, type_id="ev" if station == "ev" else "car",
-                 station_type=station, route=route, length_m=5.0)
+                 station_type=station, route=route, length_m=5.0, limits=limits)
 
 
 def state(vehicle_id: str = "v1", lane_id: str = "N_in_0", dist_to_stop_m: float = 40.0,

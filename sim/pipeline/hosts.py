@@ -23,6 +23,7 @@ from agents.host import AgentHost
 from agents.vehicle import VehicleAgentConfig
 from comms.junction_map import JunctionMap
 from comms.keys import RunKeys
+from comms.kinematics import VehicleLimits
 from comms.zenoh_transport import HostClock, Session
 from itc.config import ItcConfig
 from sim.controllers import VehicleContext, controller_spec
@@ -43,6 +44,7 @@ class HostSpec(msgspec.Struct, frozen=True, kw_only=True):
     timeout_s: float  # how long the host waits for the driver's next tick
     jmap: JunctionMap
     itc: ItcConfig | None = None  # the ITC's host only
+    fleet: VehicleLimits | None = None  # the ITC's host only: what it may plan on
     agents: VehicleAgentConfig | None = None  # a vehicle host only
 
 
@@ -53,9 +55,9 @@ def vehicle_host_names(n: int) -> tuple[str, ...]:
 def build_host(spec: HostSpec) -> AgentHost:
     controller = controller_spec(spec.controller)
     if spec.role == "itc":
-        assert spec.itc is not None, "the ITC's host needs the ITC's configuration"
+        assert spec.itc is not None and spec.fleet is not None, "the ITC's host needs its config"
         return AgentHost(spec.name, fixed_agents=[
-            controller.itc_agent(spec.jmap, spec.itc, spec.step_ns)])
+            controller.itc_agent(spec.jmap, spec.itc, spec.step_ns, spec.fleet)])
     assert spec.agents is not None, "a vehicle host needs the vehicles' configuration"
     ctx = VehicleContext(jmap=spec.jmap, agents=spec.agents, step_ns=spec.step_ns)
     return AgentHost(spec.name, make_agent=controller.vehicle_factory(ctx))

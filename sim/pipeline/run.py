@@ -20,6 +20,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+import msgspec
+
 from comms.channel import ChannelModel
 from comms.keys import RunKeys
 from comms.medium import Medium
@@ -127,13 +129,17 @@ class Run:
         )
 
     def _specs(self, files: ScenarioFiles, connect: tuple[str, ...]) -> list[HostSpec]:
+        """The ITC's host gets the ITC's config and the fleet's limits; a vehicle host the
+        vehicles' config; neither the channel's settings nor the seed."""
         cfg = self.cfg
-        common = dict(run_id=self.run_id, connect=connect, controller=cfg.controller,
-                      step_ns=cfg.step_ns, timeout_s=cfg.host_timeout_s * 2, jmap=files.jmap)
-        specs = [HostSpec(name=ITC_HOST, role="itc", itc=cfg.itc, **common)]  # type: ignore[arg-type]
-        specs += [HostSpec(name=name, role="vehicles", agents=cfg.agents, **common)  # type: ignore[arg-type]
-                  for name in vehicle_host_names(cfg.vehicle_hosts)]
-        return specs
+        itc = HostSpec(name=ITC_HOST, role="itc", run_id=self.run_id, connect=connect,
+                       controller=cfg.controller, step_ns=cfg.step_ns,
+                       timeout_s=cfg.host_timeout_s * 2, jmap=files.jmap, itc=cfg.itc,
+                       fleet=cfg.fleet_limits())
+        vehicles = [msgspec.structs.replace(itc, name=name, role="vehicles", itc=None,
+                                            fleet=None, agents=cfg.agents)
+                    for name in vehicle_host_names(cfg.vehicle_hosts)]
+        return [itc, *vehicles]
 
     def _roster(self, files: ScenarioFiles) -> Roster:
         """The road-side unit at the junction's centre (the scenario's place for it)."""
@@ -146,7 +152,8 @@ class Run:
         mcap_path = self.out_dir / MCAP_FILE
         driver = SumoDriver(files.net_file, files.routes_file, files.jmap, self.cfg.step_s,
                             self.cfg.seed, self.cfg.sumo.collision_mingap_factor,
-                            files.additional_files, files.tls_program)
+                            files.additional_files, files.tls_program, files.static_light,
+                            files.displays)
         recorder = Recorder(mcap_path, sinks=(self.metrics,))
         recorder.metadata("run", {"name": self.name, "run_id": self.run_id,
                                   "seed": str(self.cfg.seed), "layout": self.cfg.layout})

@@ -12,6 +12,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from comms.frames import StationType
+from comms.kinematics import VehicleLimits
 from comms.wire import AnyCommand, Spawn, VehicleState
 from sim.pipeline.truth import Backlog, StepTruth
 
@@ -26,11 +27,13 @@ class ScriptedVehicle:
     station_type: StationType = "car"
     route: tuple[str, ...] = ()
     length_m: float = 5.0
+    # SUMO's passenger car (accel, decel) under the generated junction's 50 km/h.
+    limits: VehicleLimits = VehicleLimits(accel_mps2=2.6, decel_mps2=4.5, max_speed_mps=13.89)
 
     def spawn(self) -> Spawn:
         return Spawn(vehicle_id=self.vehicle_id, type_id=self.station_type,
                      station_type=self.station_type, route=self.route,
-                     length_m=self.length_m)
+                     length_m=self.length_m, limits=self.limits)
 
 
 class ScriptedTruth:

@@ -19,6 +19,7 @@ import msgspec
 import numpy as np
 
 from comms.junction_map import JunctionMap, Movement
+from comms.kinematics import VehicleLimits
 from sim.profiles import VolumeProfile
 
 CAR_TYPE_ID = "car"
@@ -67,6 +68,12 @@ class VehicleTypeConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknow
             raise ValueError(f"speed_dev must be in [0, 1], got {self.speed_dev}")
         if not 0 <= self.action_step_s <= 10:
             raise ValueError(f"action_step_s must be in [0, 10], got {self.action_step_s}")
+
+
+    def limits(self) -> VehicleLimits:
+        """The type's acceleration, braking and top speed, as SUMO drives it."""
+        return VehicleLimits(accel_mps2=self.accel_mps2, decel_mps2=self.decel_mps2,
+                             max_speed_mps=self.max_speed_mps)
 
 
 def _require_positive(name: str, value: float) -> None:

@@ -19,9 +19,11 @@ import libsumo
 import sumolib
 
 from comms.junction_map import JunctionMap
+from comms.kinematics import VehicleLimits
 from comms.units import s_to_ns
 from comms.wire import (
     AnyCommand,
+    SetDisplay,
     SetLaneChangeMode,
     SetLight,
     SetSpeed,
@@ -59,7 +61,12 @@ class SumoDriver:
         collision_mingap_factor: float = 0.0,
         additional_files: tuple[Path, ...] = (),
         tls_program: str = "",
+        static_light: str = "",
+        displays: bool = False,
     ) -> None:
+        """static_light: what the light shows for the whole run; displays: the light shows,
+        link by link, the in-vehicle display of the vehicle nearest the line on each
+        approach lane (a virtual light: each car stops at the red it heard itself)."""
         self.command = [
             sumolib.checkBinary("sumo"),
             "--net-file", str(net_file),
@@ -77,8 +84,19 @@ class SumoDriver:
         if additional_files:
             self.command += ["--additional-files", ",".join(str(p) for p in additional_files)]
         self._tls_program = (jmap.tls_id, tls_program) if tls_program else None
+        self._static_light = (jmap.tls_id, static_light) if static_light else None
+        self._tls_id = jmap.tls_id
+        self._displays: dict[str, str] | None = {} if displays and jmap.tls_id else None
+        self._links_of_lane: dict[str, list[int]] = {}
+        for m in jmap.movements:
+            if m.tls_link_index >= 0:
+                self._links_of_lane.setdefault(m.from_lane, []).append(m.tls_link_index)
+        self._link_count = 1 + max((m.tls_link_index for m in jmap.movements), default=-1)
+        self._front: dict[str, str] = {}  # approach lane -> its vehicle nearest the line
+        self._head_shown = ""
         self.step_ns = s_to_ns(step_s)
         self._station_type_of: dict[str, str] = {}  # SUMO type id -> station type
+        self._limits_of: dict[str, VehicleLimits] = {}  # SUMO type id -> its limits
         self._lane_length_m = {
             lane: a.length_m for a in jmap.approaches for lane in a.lane_ids
         }
@@ -95,6 +113,10 @@ class SumoDriver:
         self._started = True
         if self._tls_program is not None:
             libsumo.trafficlight.setProgram(*self._tls_program)
+        if self._static_light is not None:  # the light shows this and nothing else
+            libsumo.trafficlight.setRedYellowGreenState(*self._static_light)
+        if self._displays is not None:
+            self._render_displays()
 
     def close(self) -> None:
         if self._started:
@@ -116,6 +138,10 @@ class SumoDriver:
         ids = sorted(results)
         self._present = set(ids)
         states = [self._state(vid, results[vid]) for vid in ids]
+        if self._displays is not None:
+            for vid in arrived:
+                self._displays.pop(vid, None)
+            self._front = _front_vehicles(states, self._links_of_lane)
         # To the millisecond: finer says nothing, and each digit goes into every step's record.
         losses = [round(float(results[vid][libsumo.VAR_TIMELOSS]), 3) for vid in ids]
         return StepTruth(self._k, t_ns, departed, arrived, states, self._new_collisions(),
@@ -129,7 +155,17 @@ class SumoDriver:
             station_type=self._station_type(type_id),  # type: ignore[arg-type]
             route=tuple(libsumo.vehicle.getRoute(vid)),
             length_m=libsumo.vehicle.getLength(vid),
+            limits=self._limits(type_id),
         )
+
+    def _limits(self, type_id: str) -> VehicleLimits:
+        """A type's own specification: what its vehicles are told of themselves."""
+        if type_id not in self._limits_of:
+            self._limits_of[type_id] = VehicleLimits(
+                accel_mps2=libsumo.vehicletype.getAccel(type_id),
+                decel_mps2=libsumo.vehicletype.getDecel(type_id),
+                max_speed_mps=libsumo.vehicletype.getMaxSpeed(type_id))
+        return self._limits_of[type_id]
 
     def _station_type(self, type_id: str) -> str:
         """An EV is a vehicle of SUMO vClass `emergency`, whatever its ids say."""
@@ -181,6 +217,27 @@ class SumoDriver:
                 libsumo.vehicle.setSpeedMode(cmd.vehicle_id, cmd.speed_mode)
             elif isinstance(cmd, SetLaneChangeMode):
                 libsumo.vehicle.setLaneChangeMode(cmd.vehicle_id, cmd.lane_change_mode)
+            elif isinstance(cmd, SetDisplay) and self._displays is not None:
+                self._displays[cmd.vehicle_id] = cmd.state
+        if self._displays is not None:
+            self._render_displays()
+
+    def _render_displays(self) -> None:
+        """The signal head shows, for each approach lane's links, what the display of the
+        lane's front vehicle shows; red where a lane is empty or its front vehicle has no
+        live light."""
+        assert self._displays is not None
+        chars = ["r"] * self._link_count
+        for lane, vid in self._front.items():
+            shown = self._displays.get(vid, "")
+            if len(shown) != self._link_count:
+                continue  # no live light (or not this junction's): red
+            for link in self._links_of_lane[lane]:
+                chars[link] = shown[link]
+        state = "".join(chars)
+        if state != self._head_shown:
+            self._head_shown = state
+            libsumo.trafficlight.setRedYellowGreenState(self._tls_id, state)
 
     @property
     def vehicles_in_network(self) -> int:
@@ -202,3 +259,15 @@ class SumoDriver:
     def version() -> str:
         """SUMO's version, as libsumo says it."""
         return str(libsumo.getVersion()[1])
+
+
+def _front_vehicles(states: list[VehicleState],
+                    links_of_lane: dict[str, list[int]]) -> dict[str, str]:
+    """Per signalled approach lane, the vehicle on it nearest the stop line."""
+    front: dict[str, VehicleState] = {}
+    for s in states:
+        if s.lane_id in links_of_lane:
+            known = front.get(s.lane_id)
+            if known is None or s.lane_pos_m > known.lane_pos_m:
+                front[s.lane_id] = s
+    return {lane: s.vehicle_id for lane, s in front.items()}

@@ -8,6 +8,7 @@ from pathlib import Path
 
 from comms.junction_map import JunctionMap
 from sim.config import ConfigError, RunConfig
+from sim.controllers import controller_spec
 from sim.sumo.actuated import ACTUATED_FILE_NAME, PROGRAM_ID, write_actuated_program
 from sim.sumo.demand import generate_demand
 from sim.sumo.network import build_intersection, read_junction_map
@@ -22,6 +23,8 @@ class ScenarioFiles:
     jmap: JunctionMap
     additional_files: tuple[Path, ...] = ()  # given to SUMO as --additional-files
     tls_program: str = ""  # program to switch the junction's light to at start ("": keep)
+    static_light: str = ""  # link states the light shows for the whole run ("": none)
+    displays: bool = False  # the light shows the front vehicles' displays (virtual light)
 
 
 def prepare_scenario(cfg: RunConfig, out_dir: Path) -> ScenarioFiles:
@@ -55,8 +58,10 @@ def prepare_scenario(cfg: RunConfig, out_dir: Path) -> ScenarioFiles:
         routes_file = out_dir / ROUTES_FILE_NAME
         generate_demand(cfg.demand, cfg.volume_profile(), jmap, cfg.seed, cfg.step_s,
                         routes_file)
-    if cfg.controller == "actuated":  # SUMO's own actuated light, beside the unchanged network
+    spec = controller_spec(cfg.controller)
+    if spec.signal_head == "sumo":  # SUMO's own actuated light, beside the unchanged network
         add = write_actuated_program(net_file, jmap.tls_id, cfg.sumo.actuated,
                                      out_dir / ACTUATED_FILE_NAME)
         return ScenarioFiles(net_file, routes_file, jmap, (add,), PROGRAM_ID)
-    return ScenarioFiles(net_file, routes_file, jmap)
+    return ScenarioFiles(net_file, routes_file, jmap, static_light=spec.static_light(jmap),
+                         displays=spec.signal_head == "virtual")

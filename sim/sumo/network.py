@@ -238,6 +238,7 @@ def _approach(edge: sumolib.net.edge.Edge) -> Approach:
         length_m=round(edge.getLength(), 3),
         heading_deg=round(heading, 3),
         axis=_axis(heading),
+        speed_mps=max(lane.getSpeed() for lane in lanes),
     )
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from agents.ev import EvAgent
+from agents.junction import JunctionKnowledge
 from agents.vehicle import VehicleAgentConfig
 from comms.agent import StepInput, StepOutput
 from comms.frames import Beacon, EvClear, EvRequest, Frame
@@ -16,7 +17,7 @@ EVERY = 5  # 0.5 s at 0.1 s per step
 
 def _ev(spawn_k: int = 0) -> EvAgent:
     return EvAgent(f.spawn("ev1", station="ev", route=("N_in", "S_out")), CONFIG, STEP, spawn_k,
-                   f.turns_of(f.junction_map()))
+                   JunctionKnowledge.from_map(f.junction_map()))
 
 
 def _step(ev: EvAgent, k: int, dist_m: float, inbox: tuple[Frame, ...] = (),

@@ -4,19 +4,19 @@ from __future__ import annotations
 
 import pytest
 
+from agents.junction import JunctionKnowledge
 from agents.vehicle import VehicleAgent, VehicleAgentConfig
 from comms.agent import StepInput, StepOutput
-from comms.frames import Beacon, Frame
+from comms.frames import Beacon, Frame, SignalState
 from comms.wire import SetSpeed, VehicleState
 from tests import factories as f
 
 STEP = f.STEP_NS
-TURNS = f.turns_of(f.junction_map())
 
 
 def _agent(beacon_hz: float = 10.0, spawn_k: int = 3, vid: str = "v1") -> VehicleAgent:
     return VehicleAgent(f.spawn(vid, route=("N_in", "E_out")), VehicleAgentConfig(
-        beacon_hz=beacon_hz), STEP, spawn_k, TURNS)
+        beacon_hz=beacon_hz), STEP, spawn_k, JunctionKnowledge.from_map(f.junction_map()))
 
 
 def _step(agent: VehicleAgent, k: int, inbox: tuple[Frame, ...] = (),
@@ -101,11 +101,19 @@ def test_reservation_for_another_vehicle_is_ignored() -> None:
     assert agent.reservation is None
 
 
-def test_signal_state_is_kept() -> None:
+def test_the_newest_signal_state_of_its_junction_is_kept() -> None:
     agent = _agent()
     spat = f.signal_state(t_ns=2 * STEP, state=f.EW_GREEN)
     _step(agent, 3, (spat,))
     assert agent.signal == spat
+    older = f.signal_state(seq=1, t_ns=STEP, state=f.NS_GREEN)  # reordered: sent before
+    other = SignalState(**{**_fields(f.signal_state(seq=2, t_ns=3 * STEP)), "tls_id": "X"})
+    _step(agent, 4, (older, other))
+    assert agent.signal == spat
+
+
+def _fields(frame: Frame) -> dict[str, object]:
+    return {name: getattr(frame, name) for name in frame.__struct_fields__}
 
 
 @pytest.mark.parametrize(

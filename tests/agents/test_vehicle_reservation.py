@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+from agents.junction import JunctionKnowledge
 from agents.vehicle import VehicleAgent, VehicleAgentConfig
 from comms import kinematics as kin
 from comms.agent import StepInput, StepOutput
@@ -15,6 +16,7 @@ S = f.NS_PER_S
 STEP = f.STEP_NS
 DT = STEP / S
 TURNS = f.turns_of(f.junction_map())
+JUNCTION = JunctionKnowledge(turns=TURNS)
 CFG = VehicleAgentConfig()
 LATE = S // 2
 H = round(1.6 * S)
@@ -22,7 +24,7 @@ H = round(1.6 * S)
 
 def _agent(vid: str = "v1") -> VehicleAgent:
     return VehicleAgent(f.spawn(vid, route=("N_in", "S_out")), VehicleAgentConfig(), STEP, 0,
-                        TURNS, reservation_required=True)
+                        JUNCTION, "reservation")
 
 
 def _bound(d: float) -> float:
@@ -184,20 +186,20 @@ def test_expired_reservation_means_stop_before_the_line() -> None:
     # Arrive at 4 s with 0.5 s tolerance, but void from 3 s on.
     res = _res(arrive_s=4.0, valid_s=3.0)
     go, _ = _failsafe_after(res, 2.9)
-    assert go == CFG.speed_cap_mps  # still valid: it is late, it goes
+    assert go == f.CAR.max_speed_mps  # still valid: it is late, it goes
     stop, bound = _failsafe_after(res, 3.1)
-    assert stop <= bound < CFG.speed_cap_mps
+    assert stop <= bound < f.CAR.max_speed_mps
 
 
 def test_missed_reservation_means_stop_before_the_line() -> None:
     res = _res(arrive_s=4.0)  # valid until well after
     go, _ = _failsafe_after(res, 4.5)  # exactly at the end of the tolerance
-    assert go == CFG.speed_cap_mps
+    assert go == f.CAR.max_speed_mps
     stop, bound = _failsafe_after(res, 4.6)
-    assert stop <= bound < CFG.speed_cap_mps
+    assert stop <= bound < f.CAR.max_speed_mps
     # For the second member the window is a headway later.
     go, _ = _failsafe_after(_res(("v0", "v1"), arrive_s=4.0), 5.9)
-    assert go == CFG.speed_cap_mps
+    assert go == f.CAR.max_speed_mps
     stop, bound = _failsafe_after(_res(("v0", "v1"), arrive_s=4.0), 6.3)
     assert stop <= bound
 
@@ -262,11 +264,11 @@ def test_late_on_its_plan_and_unable_to_stop_it_crosses_at_speed() -> None:
         drive.d -= 10.0 * DT  # held at 10 m/s whatever it was told
     assert _bound(drive.d) < drive.v  # it cannot stop before the line any more
     drive.step()
-    assert drive.commanded == CFG.speed_cap_mps  # not a crawl into the junction
+    assert drive.commanded == f.CAR.max_speed_mps  # not a crawl into the junction
     assert not drive.logs("failsafe")
     while drive.d >= 0:
         drive.step()
-        assert drive.commanded == CFG.speed_cap_mps  # and it stays committed to cross
+        assert drive.commanded == f.CAR.max_speed_mps  # and it stays committed to cross
 
 
 def test_a_committed_car_that_was_held_to_a_halt_stops_and_stays() -> None:
@@ -278,7 +280,7 @@ def test_a_committed_car_that_was_held_to_a_halt_stops_and_stays() -> None:
         drive.step(move=False)
         drive.d -= 10.0 * DT
     drive.step()
-    assert drive.commanded == CFG.speed_cap_mps  # committed
+    assert drive.commanded == f.CAR.max_speed_mps  # committed
     drive.d, drive.v = 0.5, 0.0  # held to a halt just before the line
     for _ in range(30):
         drive.step(move=False)
@@ -288,9 +290,9 @@ def test_a_committed_car_that_was_held_to_a_halt_stops_and_stays() -> None:
 def test_moved_to_a_lane_that_does_not_lead_to_its_exit_it_gives_its_slot_up() -> None:
     # Only N_in_0 leads to S_out. SUMO moves the car to N_in_1 (then back): the slot was
     # for the lane it left, so it gives it up and stops; only a newer one lets it go.
-    agent = VehicleAgent(f.spawn("v1", route=("N_in", "S_out")), CFG, STEP, 0, TURNS,
-                         reservation_required=True,
-                         turn_lanes=frozenset({("N_in_0", "S_out")}))
+    junction = JunctionKnowledge(turns=TURNS, turn_lanes=frozenset({("N_in_0", "S_out")}))
+    agent = VehicleAgent(f.spawn("v1", route=("N_in", "S_out")), CFG, STEP, 0, junction,
+                         "reservation")
     drive = Drive(agent, 60.0, 10.0)
     drive.step(_res(revision=3, arrive_s=8.0))
     drive.step()
@@ -320,15 +322,15 @@ def test_a_turning_vehicle_times_its_arrival_with_the_braking_for_the_turn() -> 
     """SUMO brakes a right-turner to its turn's 6.5 m/s before the line. Timed as if it could
     go on at the cap, such a car is late; knowing the turn's speed, it arrives on time."""
     route, line_speed = ("N_in", "W_out"), 6.5
-    cap = CFG.speed_cap_mps
+    cap = f.CAR.max_speed_mps
     # Coming at the cap 60 m out, due 0.3 s after the soonest it can make with the braking.
-    soonest_s = kin.time_to_line(60.0, cap, CFG.go_accel_mps2, cap, line_speed, 4.5)
+    soonest_s = kin.time_to_line(60.0, cap, f.CAR.accel_mps2, cap, line_speed, 4.5)
     due_ns = round((soonest_s + 0.3) * S)
     errors = {}
     for knows in (True, False):
-        agent = VehicleAgent(f.spawn("v1", route=route), CFG, STEP, 0, TURNS,
-                             reservation_required=True,
-                             line_speeds={route: line_speed} if knows else None)
+        junction = JunctionKnowledge(turns=TURNS,
+                                     line_speeds={route: line_speed} if knows else {})
+        agent = VehicleAgent(f.spawn("v1", route=route), CFG, STEP, 0, junction, "reservation")
         drive = Drive(agent, 60.0, cap, line_speed=line_speed)
         drive.step(_res(arrive_s=due_ns / S))
         for _ in range(200):
@@ -343,14 +345,14 @@ def test_an_early_vehicle_glides_to_its_time_without_stopping() -> None:
     """Due 4 s after its soonest arrival, 80 m out: it slows to a glide, accelerates at the
     end and crosses at the cap at its time. Waiting instead (a glide floor above any glide)
     it comes to a halt first; both are on time."""
-    cap = CFG.speed_cap_mps
-    soonest_s = kin.time_to_cover(80.0, 10.0, CFG.go_accel_mps2, cap)
+    cap = f.CAR.max_speed_mps
+    soonest_s = kin.time_to_cover(80.0, 10.0, f.CAR.accel_mps2, cap)
     due_ns = round((soonest_s + 4.0) * S)
     lowest = {}
     for min_glide in (CFG.min_glide_mps, cap):
         config = VehicleAgentConfig(min_glide_mps=min_glide)
-        agent = VehicleAgent(f.spawn("v1", route=("N_in", "S_out")), config, STEP, 0, TURNS,
-                             reservation_required=True)
+        agent = VehicleAgent(f.spawn("v1", route=("N_in", "S_out")), config, STEP, 0,
+                             JUNCTION, "reservation")
         drive = Drive(agent, 80.0, 10.0)
         drive.step(_res(arrive_s=due_ns / S))
         lowest[min_glide] = drive.v

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from agents.ev import EvAgent
 from agents.host import AgentHost
+from agents.junction import JunctionKnowledge
 from agents.vehicle import VehicleAgentConfig
 from agents.virtual_light import LightPlan, VirtualLight, VtlPicConfig
 from agents.vtl_pic import Candidate, VtlPicRole, VtlPicVehicle, elect, successor
@@ -220,7 +221,8 @@ def test_the_evs_green_ends_at_the_timeout_without_ev_clear() -> None:
 
 def test_ev_repeats_requests_until_the_leaders_ack_arrives() -> None:
     ev = EvAgent(f.spawn("ev1", station="ev", route=("E_in", "W_out")),
-                 VehicleAgentConfig(ev_request_interval_s=0.5), STEP, 0, f.turns_of(JMAP))
+                 VehicleAgentConfig(ev_request_interval_s=0.5), STEP, 0,
+                 JunctionKnowledge.from_map(JMAP), "virtual-light")
     leader, t0 = _leader_with_light("NS")
     requests_at, in_flight = [], []
     for k in range(0, 40):
@@ -240,7 +242,7 @@ def test_ev_repeats_requests_until_the_leaders_ack_arrives() -> None:
 
 def _vehicle(vid: str = "a") -> VtlPicVehicle:
     return VtlPicVehicle(f.spawn(vid, route=("E_in", "W_out")), VehicleAgentConfig(), STEP, 0,
-                         f.turns_of(JMAP), JMAP, CFG)
+                         JunctionKnowledge.from_map(JMAP), JMAP, CFG)
 
 
 def test_a_car_listens_to_beacons_only_near_the_zone_before_its_line_or_while_leading() -> None:

@@ -6,9 +6,9 @@ import pytest
 
 from comms.frames import SignalState
 from comms.radio import Radio
+from comms.signal_groups import axis_state, link_count
 from itc.config import FixedTimeConfig, ItcConfig
 from itc.fixed import FixedTimeController
-from itc.signals import axis_state, link_count
 from itc.view import ItcView
 from tests import factories as f
 

@@ -30,7 +30,7 @@ JMAP = f.junction_map()
 # Every platoon in the zone is planned at once (no grant horizon): the tests place vehicles
 # far out and look at their slots; the horizon has a test of its own.
 CFG = ItcConfig(grant_horizon_s=60.0)
-VMAX = CFG.plan_max_speed_mps
+VMAX = f.FLEET.max_speed_mps
 _MOVEMENT = {(m.from_edge, m.to_edge): m.index for m in JMAP.movements}
 
 
@@ -58,8 +58,8 @@ class Car:
         r = self.held
         if self.drives and r is not None and self.dist >= 0:
             own = r.arrive_t_ns + r.dest.index(self.vid) * r.headway_ns
-            wanted = kin.latest_speed(self.dist, (own - t_ns) / S, CFG.plan_accel_mps2, VMAX)
-            self.speed = min(wanted, self.speed + CFG.plan_accel_mps2 * DT)
+            wanted = kin.latest_speed(self.dist, (own - t_ns) / S, f.FLEET.accel_mps2, VMAX)
+            self.speed = min(wanted, self.speed + f.FLEET.accel_mps2 * DT)
         self.dist -= self.speed * DT
 
     @property
@@ -78,7 +78,7 @@ class Car:
 class Junction:
     def __init__(self, *cars: Car, cfg: ItcConfig = CFG, jmap: JunctionMap = JMAP) -> None:
         self.cfg = cfg
-        self.ctrl = VtlEvController(jmap, cfg, STEP)
+        self.ctrl = VtlEvController(jmap, cfg, STEP, f.FLEET)
         self.view = ItcView(view_timeout_ns=_ns(cfg.view_timeout_s))
         self.radio = Radio("itc", "rsu")
         self.cars: dict[str, Car] = {}
@@ -171,14 +171,14 @@ def _disjoint(a: Reservation, b: Reservation, cfg: ItcConfig = CFG) -> bool:
 
 def _check_reachable(junction: Junction) -> int:
     """Every first send of a revision: each member can reach its own time."""
-    cfg, seen, checked = junction.cfg, set(), 0
+    _cfg, seen, checked = junction.cfg, set(), 0
     for r, states in junction.issued:
         if r.revision in seen:
             continue
         seen.add(r.revision)
         for i, vid in enumerate(r.dest):
             dist, speed = states[vid]
-            reach = kin.earliest_arrival(dist, speed, cfg.plan_accel_mps2, cfg.plan_max_speed_mps)
+            reach = kin.earliest_arrival(dist, speed, f.FLEET.accel_mps2, f.FLEET.max_speed_mps)
             member_t = r.arrive_t_ns + i * r.headway_ns
             assert member_t >= r.send_t_ns + _ns(reach), (
                 f"{vid} (member {i} of {_span(r)}) at {dist:.1f} m, {speed:.1f} m/s, sent "
@@ -189,13 +189,6 @@ def _check_reachable(junction: Junction) -> int:
 
 
 # -- the light, no vehicles, unknown intentions --------------------------------------------
-
-def test_first_decision_shows_all_green_once() -> None:
-    junction = Junction()
-    first = junction.step()
-    assert first.light_state == "G" * 12
-    assert all(d.light_state is None for d in junction.run(5))
-
 
 def test_no_beacons_no_reservation() -> None:
     # 100 % beacon loss: the vehicles are there, the ITC hears nothing.
@@ -519,7 +512,7 @@ def test_a_platoon_driving_to_its_time_keeps_it_when_a_car_joins() -> None:
     junction = Junction(a)
     junction.run(20)
     before = junction.latest("a")
-    reach_s = kin.time_to_cover(a.dist, a.speed, CFG.plan_accel_mps2, VMAX)
+    reach_s = kin.time_to_cover(a.dist, a.speed, f.FLEET.accel_mps2, VMAX)
     assert reach_s + CFG.plan_slack_s > (before.arrive_t_ns - junction.t_ns) / S  # on time
     junction.add(Car("b", "N_in", "S_out", a.dist + 10.0, VMAX))
     junction.step()
@@ -527,7 +520,7 @@ def test_a_platoon_driving_to_its_time_keeps_it_when_a_car_joins() -> None:
     assert after.dest == ("a", "b") and after.revision > before.revision
     assert after.arrive_t_ns == before.arrive_t_ns
     b = junction.cars["b"]
-    reach_b = kin.time_to_cover(b.dist + b.speed * DT, b.speed, CFG.plan_accel_mps2, VMAX)
+    reach_b = kin.time_to_cover(b.dist + b.speed * DT, b.speed, f.FLEET.accel_mps2, VMAX)
     assert after.arrive_t_ns + after.headway_ns >= after.send_t_ns + _ns(
         reach_b + CFG.plan_slack_s)  # the joiner is asked the slack
 
@@ -552,7 +545,7 @@ def test_a_late_member_that_cannot_stop_grows_its_block_and_foes_move_away() -> 
     assert not kin.can_stop(b.dist, b.speed, CFG.plan_decel_mps2)
     junction.step(check=False)
     grown = ctrl.table.current[pid]
-    at_line = junction.t_ns - STEP + _ns(kin.earliest_arrival(12.0, 11.0, CFG.plan_accel_mps2,
+    at_line = junction.t_ns - STEP + _ns(kin.earliest_arrival(12.0, 11.0, f.FLEET.accel_mps2,
                                                              VMAX))
     assert grown.last_arrive_ns >= at_line > granted.last_arrive_ns
     assert grown.clear_ns > granted.clear_ns
@@ -586,8 +579,8 @@ def test_a_turn_is_planned_at_its_lower_speed_with_a_longer_headway() -> None:
         for i, vid in enumerate(r.dest):
             car = junction.cars[vid]
             dist0 = car.dist + car.speed * DT * (junction.k - 1)  # where it was at the grant
-            soonest = kin.time_to_line(dist0, VMAX, CFG.plan_accel_mps2, VMAX, line,
-                                       CFG.plan_vehicle_decel_mps2)
+            soonest = kin.time_to_line(dist0, VMAX, f.FLEET.accel_mps2, VMAX, line,
+                                       f.FLEET.decel_mps2)
             assert r.arrive_t_ns + i * r.headway_ns >= r.send_t_ns + _ns(soonest), (vid, r)
     # Braking for the turn costs the leader time: its slot is later than the straight one's.
     assert turn.arrive_t_ns > straight.arrive_t_ns
@@ -602,7 +595,7 @@ def test_a_slot_counts_on_the_slowest_members_floor_at_the_line() -> None:
     queued.step()
     moving.step()
     rq, rm = queued.latest("a"), moving.latest("a")
-    a, b = CFG.plan_accel_mps2, CFG.plan_vehicle_decel_mps2
+    a, b = f.FLEET.accel_mps2, f.FLEET.decel_mps2
     assert rq.min_line_speed_mps == kin.line_speed_floor(6.0, 0.0, a, b, VMAX)  # a's, not b's
     assert rm.min_line_speed_mps == kin.line_speed_floor(60.0, VMAX, a, b, VMAX) == VMAX
     path_m = JMAP.movements[_MOVEMENT[("N_in", "S_out")]].length_m + 5.0
@@ -617,7 +610,7 @@ def test_an_old_beacon_is_taken_where_the_vehicle_is_now() -> None:
     """Beacons lost since: the newest one heard is 0.5 s old. The ITC plans with the
     vehicle where that beacon's speed has taken it since (26 m out at 12 m/s: 20 m out
     now, too close to stop at plan_decel_mps2 any more), not where it was."""
-    ctrl = VtlEvController(JMAP, CFG, STEP)
+    ctrl = VtlEvController(JMAP, CFG, STEP, f.FLEET)
     view = ItcView(view_timeout_ns=_ns(CFG.view_timeout_s))
     view.update(0, (f.beacon("a", 0, 0, dist_to_stop_m=26.0, speed_mps=12.0),))
     view.update(_ns(0.5), ())

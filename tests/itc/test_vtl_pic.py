@@ -1,11 +1,12 @@
-"""vtl-pic, the junction's side: the signal head shows the newest SignalState heard."""
+"""vtl-pic, the junction's side: a monitor that logs the newest SignalState it heard."""
 
 from __future__ import annotations
 
+import pytest
+
 from comms.agent import StepInput
 from comms.frames import SignalState
-from comms.wire import SetLight
-from itc.vtl_pic import VirtualLightDisplay
+from itc.vtl_pic import VirtualLightMonitor
 from tests import factories as f
 
 STEP = f.STEP_NS
@@ -17,23 +18,29 @@ def _light(sender: str, t_ns: int, state: str, seq: int = 0) -> SignalState:
                        next_change_t_ns=-1, leader_id=sender)
 
 
-def _shown(display: VirtualLightDisplay, k: int, *frames: SignalState) -> list[str]:
-    out = display.step(StepInput(k, k * STEP, None, frames))
-    return [c.state for c in out.commands if isinstance(c, SetLight)]
+def _heard(monitor: VirtualLightMonitor, k: int, *frames: SignalState) -> list[str]:
+    out = monitor.step(StepInput(k, k * STEP, None, frames))
+    assert out.commands == [] and out.frames == []  # it drives nothing, sends nothing
+    return [str(log.data["state"]) for log in out.logs if log.topic == "light_heard"]
 
 
-def test_display_shows_the_newest_broadcast_once() -> None:
-    display = VirtualLightDisplay(f.junction_map())
-    assert display.listens == ("SignalState",)
-    assert _shown(display, 1) == []  # nothing heard: nothing shown
-    assert _shown(display, 2, _light("v1", STEP, f.NS_GREEN)) == [f.NS_GREEN]
-    assert _shown(display, 3, _light("v1", 2 * STEP, f.NS_GREEN, 1)) == []  # no change
-    assert _shown(display, 4, _light("v1", 3 * STEP, f.NS_YELLOW, 2)) == [f.NS_YELLOW]
-    # A late frame (sent before what is shown) does not override it.
-    assert _shown(display, 5, _light("v2", 2 * STEP, f.EW_GREEN)) == []
+def test_the_monitor_logs_each_change_of_the_newest_light_heard() -> None:
+    monitor = VirtualLightMonitor(f.junction_map())
+    assert monitor.listens == ("SignalState",)
+    assert _heard(monitor, 1) == []  # nothing heard: nothing logged
+    assert _heard(monitor, 2, _light("v1", STEP, f.NS_GREEN)) == [f.NS_GREEN]
+    assert _heard(monitor, 3, _light("v1", 2 * STEP, f.NS_GREEN, 1)) == []  # no change
+    assert _heard(monitor, 4, _light("v1", 3 * STEP, f.NS_YELLOW, 2)) == [f.NS_YELLOW]
+    # A late frame (sent before what was heard) does not override it.
+    assert _heard(monitor, 5, _light("v2", 2 * STEP, f.EW_GREEN)) == []
 
 
-def test_of_two_sent_at_once_the_smaller_sender_id_is_shown() -> None:
-    display = VirtualLightDisplay(f.junction_map())
+def test_of_two_sent_at_once_the_smaller_sender_id_counts() -> None:
+    monitor = VirtualLightMonitor(f.junction_map())
     both = (_light("v9", STEP, f.EW_GREEN), _light("v10", STEP, f.NS_GREEN))
-    assert _shown(display, 2, *both) == [f.NS_GREEN]  # "v10" < "v9"
+    assert _heard(monitor, 2, *both) == [f.NS_GREEN]  # "v10" < "v9"
+
+
+def test_vtl_pic_needs_a_signal_head() -> None:
+    with pytest.raises(ValueError, match="signal head"):
+        VirtualLightMonitor(f.junction_map(tls_id=""))

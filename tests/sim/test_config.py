@@ -7,6 +7,7 @@ import json
 
 import pytest
 
+from comms.kinematics import VehicleLimits
 from sim.config import ConfigError, resolve_config
 from sim.sumo.demand import VehicleTypeConfig
 
@@ -46,31 +47,23 @@ def test_bad_fleet_values_are_one_line_errors(sets: list[str], message: str) -> 
     assert "\n" not in str(info.value)
 
 
-@pytest.mark.parametrize(("sets", "message"), [
-    (["agents.speed_cap_mps=16"], "agents.speed_cap_mps .* must not exceed itc.plan_max_speed"),
-    (["scenario.speed_limit_mps=16.67"], "set agents.speed_cap_mps and itc.plan_max_speed_mps"),
-    (["demand.car.accel_mps2=1.8"], "demand.car.accel_mps2 .* is below itc.plan_accel_mps2"),
-    (["demand.ev.decel_mps2=6", "agents.turn_decel_mps2=6"],
-     "demand.ev.decel_mps2 .* is above itc.plan_vehicle_decel"),
-    (["demand.car.accel_mps2=1.8", "demand.ev.accel_mps2=1.8", "itc.plan_accel_mps2=1.8"],
-     "agents.go_accel_mps2 .* is not demand.car.accel_mps2 .*; set it to 1.8"),
-    (["demand.ev.decel_mps2=3"], "agents.turn_decel_mps2 .* is not demand.ev.decel_mps2"),
-])
-def test_vtl_ev_refuses_a_fleet_its_plan_does_not_assume(sets: list[str], message: str) -> None:
-    with pytest.raises(ConfigError, match=message) as info:
-        resolve_config(sets=['controller="vtl-ev"', *sets])
-    assert "\n" not in str(info.value)
-    resolve_config(sets=sets)  # the other controllers plan nothing on them
+def test_the_fleet_the_itc_plans_on_follows_the_vehicle_types() -> None:
+    """One place for the kinematics: the demand's types. The ITC plans on the lowest
+    acceleration, the hardest braking and the highest top speed among them."""
+    cfg = resolve_config(sets=["demand.car.accel_mps2=1.8", "demand.ev.decel_mps2=6",
+                               "demand.ev.emergency_decel_mps2=9"])
+    assert cfg.fleet_limits() == VehicleLimits(accel_mps2=1.8, decel_mps2=6.0,
+                                               max_speed_mps=22.22)
+    default = resolve_config().fleet_limits()
+    assert (default.accel_mps2, default.decel_mps2) == (2.6, 4.5)
 
 
-@pytest.mark.parametrize("sets", [
-    ["scenario.speed_limit_mps=16.67", "agents.speed_cap_mps=16.67",
-     "itc.plan_max_speed_mps=16.67"],
-    ["demand.car.accel_mps2=1.8", "demand.ev.accel_mps2=1.8", "itc.plan_accel_mps2=1.8",
-     "agents.go_accel_mps2=1.8"],
-])
-def test_vtl_ev_takes_a_fleet_once_the_plan_and_the_vehicles_fit_it(sets: list[str]) -> None:
-    resolve_config(sets=['controller="vtl-ev"', *sets])  # what the errors say to set passes
+@pytest.mark.parametrize("key", ["itc.plan_accel_mps2", "itc.plan_max_speed_mps",
+                                 "itc.plan_vehicle_decel_mps2", "agents.go_accel_mps2",
+                                 "agents.turn_decel_mps2", "agents.speed_cap_mps"])
+def test_the_old_copies_of_the_fleets_kinematics_are_gone(key: str) -> None:
+    with pytest.raises(ConfigError, match=f"unknown config key '{key}'"):
+        resolve_config(sets=[f"{key}=2"])
 
 
 def test_other_volumes_name_the_run_and_leave_the_default_name_alone() -> None:

@@ -12,7 +12,7 @@ from itc.config import ItcConfig
 from itc.etlsa import EtlsaController
 from itc.fixed import FixedTimeController
 from itc.vtl_ev import VtlEvController
-from itc.vtl_pic import VirtualLightDisplay
+from itc.vtl_pic import VirtualLightMonitor
 from sim.controllers import CONTROLLERS, VehicleContext, controller_names, controller_spec
 from tests import factories as f
 
@@ -33,14 +33,14 @@ def test_an_unknown_name_lists_the_known_ones() -> None:
 @pytest.mark.parametrize(("name", "controller"), [
     ("fixed", FixedTimeController), ("etlsa", EtlsaController), ("vtl-ev", VtlEvController)])
 def test_the_itc_runs_the_controller_of_its_spec(name: str, controller: type) -> None:
-    agent = controller_spec(name).itc_agent(f.junction_map(), ItcConfig(), STEP)
+    agent = controller_spec(name).itc_agent(f.junction_map(), ItcConfig(), STEP, f.FLEET)
     assert isinstance(agent, ItcAgent)
     assert isinstance(agent.controller, controller)
 
 
-def test_vtl_pic_has_no_itc_controller_only_the_display() -> None:
-    agent = controller_spec("vtl-pic").itc_agent(f.junction_map(), ItcConfig(), STEP)
-    assert isinstance(agent, VirtualLightDisplay)
+def test_vtl_pic_has_no_itc_controller_only_the_monitor() -> None:
+    agent = controller_spec("vtl-pic").itc_agent(f.junction_map(), ItcConfig(), STEP, f.FLEET)
+    assert isinstance(agent, VirtualLightMonitor)
 
 
 @pytest.mark.parametrize(("name", "car", "reserved"), [
