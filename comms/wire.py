@@ -152,6 +152,17 @@ class Ready(msgspec.Struct, frozen=True, kw_only=True):
     protocol: int = PROTOCOL_VERSION
 
 
+class RunInfo(msgspec.Struct, frozen=True, kw_only=True):
+    """What a query on `vtl/<run>/setup` answers: how to join the run, for a host that it
+    did not start (docs/wire.md). `hosts` holds each external host's spec, as a built-in
+    host of the same name would get it (its role, the junction's map, its own config)."""
+
+    run_id: str
+    protocol: int = PROTOCOL_VERSION
+    step_ns: int
+    hosts: dict[str, msgspec.Raw]
+
+
 _encoder = msgspec.json.Encoder()
 _frames_decoder = msgspec.json.Decoder(list[AnyFrame])
 _tick_decoder = msgspec.json.Decoder(Tick)
@@ -186,3 +197,7 @@ def unpack_frames(raw: msgspec.Raw | bytes) -> list[AnyFrame]:
 
 def decode_ready(data: bytes) -> Ready:
     return _ready_decoder.decode(data)
+
+
+def decode_run_info(data: bytes) -> RunInfo:
+    return msgspec.json.decode(data, type=RunInfo)

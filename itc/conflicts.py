@@ -19,6 +19,7 @@ import math
 from comms.junction_map import JunctionMap, Movement
 
 Zone = tuple[float, float]  # (from, to) in m along the path from the stop line
+CONFLICT_WIDTH_M = 2.5  # centre lines closer than this conflict (1.8 m wide cars)
 _SAMPLE_M = 0.5  # resolution of the geometric test
 
 

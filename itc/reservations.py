@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from comms.junction_map import JunctionMap
 from comms.kinematics import time_to_cover
 from comms.units import s_to_ns
-from itc.conflicts import Zone, conflict_zones
+from itc.conflicts import CONFLICT_WIDTH_M, Zone, conflict_zones
 
 
 @dataclass(frozen=True)
@@ -56,7 +56,7 @@ class ReservationTable:
     jmap: JunctionMap
     clearance_buffer_ns: int
     motion: Motion
-    zone_width_m: float = 2.5  # centre lines closer than this conflict (1.8 m wide cars)
+    zone_width_m: float = CONFLICT_WIDTH_M
     current: dict[str, Slot] = field(default_factory=dict)  # platoon id -> slot
     held: list[tuple[str, Slot]] = field(default_factory=list)
 

@@ -105,6 +105,12 @@ class _Vehicle:
     approaching: bool = False
 
 
+def with_config(summary: dict, config: dict) -> dict:
+    """A summary with the run's resolved configuration beside its figures (summary.json,
+    `vtl replay metrics`), so that two runs can be told apart from their summaries."""
+    return {**summary, "config": config}
+
+
 def _mean(values: list[float] | list[int]) -> float | None:
     return sum(values) / len(values) if values else None
 

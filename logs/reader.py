@@ -14,11 +14,11 @@ from pathlib import Path
 
 import msgspec
 from mcap.exceptions import McapError
-from mcap.records import Channel, Message, Metadata
+from mcap.records import Attachment, Channel, Message, Metadata
 from mcap.stream_reader import StreamReader
 from mcap.writer import MCAP0_MAGIC
 
-from logs.records import RUN_ENDED, TOPICS, Progress
+from logs.records import LOG_FORMAT, RUN_ENDED, TOPICS, Progress
 
 
 class LogError(Exception):
@@ -32,11 +32,16 @@ class RunLog:
     summary: dict | None = None
     truncated: bool = False  # the file ended before its footer (the writer died)
     ended: bool = False  # the run's normal end was read (not interrupted, aborted or cut off)
+    attachments: dict[str, bytes] = field(default_factory=dict)  # name -> the file
 
     @property
     def config(self) -> dict:
         return json.loads(self.metadata.get("config", {}).get("json", "{}"))
 
+    @property
+    def format(self) -> int:
+        """Its log format (records.LOG_FORMAT); 1 for logs made before it was recorded."""
+        return int(self.metadata.get("log", {}).get("format", "1"))
 
 
 
@@ -66,6 +71,11 @@ def _records(reader: StreamReader, path: Path, log: RunLog,
                 topics[record.id] = record.topic
             elif isinstance(record, Metadata):
                 log.metadata[record.name] = dict(record.metadata)
+                if record.name == "log" and log.format > LOG_FORMAT:
+                    raise LogError(f"{path} is a log of format {log.format}, newer than this "
+                                   f"vtl reads (up to {LOG_FORMAT}): update vtl to read it")
+            elif isinstance(record, Attachment):
+                log.attachments[record.name] = bytes(record.data)
             elif isinstance(record, Message):
                 topic = topics.get(record.channel_id, "")
                 if topic == "/run/summary":

@@ -60,6 +60,11 @@ class Recorder:
     def metadata(self, name: str, data: dict[str, str]) -> None:
         self._writer.add_metadata(name=name, data=data)
 
+    def attach(self, name: str, data: bytes, media_type: str, t_ns: int = 0) -> None:
+        """A file kept inside the log (the SUMO network and routes a run ran on)."""
+        self._writer.add_attachment(create_time=t_ns, log_time=t_ns, name=name,
+                                    media_type=media_type, data=data)
+
     def write(
         self, topic: str, record: msgspec.Struct, t_ns: int, encoded: bytes | None = None
     ) -> None:

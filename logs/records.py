@@ -3,6 +3,11 @@
 Every record of step k has log_time t_k (sim time, ns). Per-step records are
 columnar (lists of equal length) to keep the file and the writing cheap. The
 JSON Schema of each topic is generated from its Struct.
+
+A log stands alone: besides the records it holds, as metadata, the run's name, its
+resolved configuration, the versions that made it and the log format (`LOG_FORMAT`),
+and as attachments the SUMO network and routes it ran on; `/map/junction` at t = 0
+holds the junction's map, its conflict zones and the network's lane shapes.
 """
 
 from __future__ import annotations
@@ -10,7 +15,12 @@ from __future__ import annotations
 import msgspec
 
 from comms.frames import AnyFrame
+from comms.junction_map import JunctionMap
 from comms.wire import AgentLog, AnyCommand, Spawn
+
+# The log format: 1, logs made before it was recorded (no /map/junction, no attachments);
+# 2, self-contained logs. A reader refuses a log of a newer format than it knows.
+LOG_FORMAT = 2
 
 
 class RunSetup(msgspec.Struct, frozen=True, kw_only=True):
@@ -25,6 +35,34 @@ class RunSetup(msgspec.Struct, frozen=True, kw_only=True):
     zone_radius_m: float
     inbound_lanes: int
     pcu_by_type: dict[str, float]
+
+
+class LaneShape(msgspec.Struct, frozen=True, kw_only=True):
+    """One lane of the network (not the junction's internal ones: see Movement.shape)."""
+
+    lane_id: str
+    edge_id: str
+    shape: list[tuple[float, float]]  # centre line, network coordinates, m
+    width_m: float
+    speed_mps: float
+
+
+class ConflictZone(msgspec.Struct, frozen=True, kw_only=True):
+    """Where on `movement`'s path `foe`'s path comes close (itc.conflicts)."""
+
+    movement: int
+    foe: int
+    from_m: float  # along the movement's path from its stop line
+    to_m: float
+
+
+class JunctionRecord(msgspec.Struct, frozen=True, kw_only=True):
+    """The static scene, recorded once: the controlled junction's map (movements with
+    their paths, approaches), its conflict zones, and every lane of the network."""
+
+    junction: JunctionMap
+    conflict_zones: list[ConflictZone]
+    lanes: list[LaneShape]
 
 
 class GroundTruth(msgspec.Struct, frozen=True, kw_only=True):
@@ -154,6 +192,7 @@ class Progress(msgspec.Struct, frozen=True, kw_only=True):
 
 TOPICS: dict[str, type[msgspec.Struct]] = {
     "/run/setup": RunSetup,
+    "/map/junction": JunctionRecord,
     "/sim/ground_truth": GroundTruth,
     "/sim/departed": Departed,
     "/sim/arrived": Arrived,

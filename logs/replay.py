@@ -8,7 +8,7 @@ from pathlib import Path
 import msgspec
 
 from logs.ev_trips import EvTrip, EvTrips
-from logs.metrics import Metrics
+from logs.metrics import Metrics, with_config
 from logs.reader import LogError, RunLog, iter_records
 
 
@@ -30,7 +30,8 @@ def metrics_from_log(path: Path) -> tuple[dict, RunLog]:
     log = _fed(path, metrics)
     if metrics.setup is None:
         raise _not_a_run_log(path)
-    return metrics.summary(), log
+    summary = metrics.summary()
+    return (with_config(summary, log.config) if "config" in log.metadata else summary), log
 
 
 def ev_trips_from_log(path: Path) -> tuple[list[EvTrip], RunLog]:

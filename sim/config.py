@@ -12,6 +12,7 @@ import json
 import math
 import re
 import tomllib
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, Literal
 
@@ -27,6 +28,9 @@ from sim.profiles import PROFILES, VolumeProfile, get_profile, with_volumes
 from sim.sumo.actuated import ActuatedConfig
 from sim.sumo.demand import DemandConfig
 from sim.sumo.network import IntersectionConfig
+
+ITC_HOST = "itc"  # the host of the road-side unit
+_ENDPOINT = re.compile(r"^[a-z][a-z0-9-]*/\S+$")  # a Zenoh locator: tcp/HOST:PORT, ...
 
 
 class ConfigError(ValueError):
@@ -87,10 +91,20 @@ class RunConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     fleet: Literal["cav", "human"] = "cav"  # the driver model; see FLEETS
     layout: Literal["inproc", "procs"] = "inproc"
     step_s: float = 0.1  # simulation step; beacons at 10 Hz need <= 0.1 s
+    # With a user's routes file (network.routes_file, --routes): the run's length, s; 0, up
+    # to the file's last departure. (A built-in profile has its own length.)
+    end_s: float = 0.0
     # After the profile ends the run goes on until the network is empty, at most this long.
     drain_s: float = 120.0
     vehicle_hosts: int = 1  # with layout "procs": how many vehicle host processes
     host_timeout_s: float = 30.0  # a host that does not answer a step within this aborts the run
+    # Zenoh endpoints the driver listens on, for hosts started by someone else or on other
+    # machines (e.g. "tcp/0.0.0.0:7447"; docs/wire.md). Empty: none beyond the run's own.
+    listen: tuple[str, ...] = ()
+    # Hosts of the run that it does not start itself: it waits for them to join on
+    # `listen` ("itc", or a vehicle host: "vehicles", or "vehicles-<i>" with several).
+    external_hosts: tuple[str, ...] = ()
+    external_timeout_s: float = 300.0  # how long the run waits for its external hosts
     scenario: IntersectionConfig = IntersectionConfig()
     demand: DemandConfig = DemandConfig()
     channel: ChannelConfig = ChannelConfig()
@@ -125,12 +139,31 @@ class RunConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
                     f"{segment.pcu_per_lane_h:g} pcu/lane/h is more than a lane can release "
                     f"at one vehicle per step of {self.step_s} s ({most_pcu_h:g}); lower "
                     "volumes_pcu_per_lane_h (or step_s)")
+        if self.end_s < 0:
+            raise ValueError(f"end_s must be >= 0, got {self.end_s}")
+        if self.end_s and not self.network.routes_file:
+            raise ValueError("end_s is the length of a run on a user's routes file: give "
+                             "--routes FILE with --end (a built-in profile has its own length)")
         if self.drain_s < 0:
             raise ValueError(f"drain_s must be >= 0, got {self.drain_s}")
         if not 1 <= self.vehicle_hosts <= 64:
             raise ValueError(f"vehicle_hosts must be within [1, 64], got {self.vehicle_hosts}")
         if self.host_timeout_s <= 0:
             raise ValueError(f"host_timeout_s must be > 0, got {self.host_timeout_s}")
+        if self.external_timeout_s <= 0:
+            raise ValueError(f"external_timeout_s must be > 0, got {self.external_timeout_s}")
+        for endpoint in self.listen:
+            if not _ENDPOINT.match(endpoint):
+                raise ValueError(f"listen: {endpoint!r} is not a Zenoh endpoint; give "
+                                 "PROTOCOL/ADDRESS, e.g. tcp/127.0.0.1:7447")
+        hosts = self.host_names()
+        for name in self.external_hosts:
+            if name not in hosts:
+                raise ValueError(f"external_hosts: {name!r} is not a host of this run; "
+                                 f"choose from {', '.join(hosts)}")
+        if self.external_hosts and not self.listen:
+            raise ValueError("external_hosts need an endpoint to join on: give listen "
+                             "(--listen tcp/HOST:PORT)")
         if self.seed < 0:
             raise ValueError(f"seed must be >= 0, got {self.seed}")
         if not self.network.net_file and self.itc.zone_radius_m >= self.scenario.leg_length_m:
@@ -138,6 +171,12 @@ class RunConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
                 f"itc.zone_radius_m ({self.itc.zone_radius_m}) must be below "
                 f"scenario.leg_length_m ({self.scenario.leg_length_m})"
             )
+
+    def host_names(self) -> tuple[str, ...]:
+        """The run's hosts: the ITC's, then the vehicle hosts."""
+        n = self.vehicle_hosts
+        vehicles = ("vehicles",) if n == 1 else tuple(f"vehicles-{i}" for i in range(n))
+        return (ITC_HOST, *vehicles)
 
     def fleet_limits(self) -> VehicleLimits:
         """What the ITC is told of the vehicles that may come: the types' lowest
@@ -158,17 +197,25 @@ class RunConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     def digest(self) -> str:
         """A short digest of everything that can change the results (not the layout)."""
         data = self.to_dict()
-        data.pop("layout")
-        data.pop("vehicle_hosts")
-        data.pop("host_timeout_s")
+        for where in ("layout", "vehicle_hosts", "host_timeout_s", "listen", "external_hosts",
+                      "external_timeout_s"):
+            data.pop(where)
         if self.volume_profile() is get_profile(self.profile):  # unset, or the profile's own
             data.pop("volumes_pcu_per_lane_h")  # runs named before it was added keep their names
+        if not self.end_s:
+            data.pop("end_s")  # nor those of before this
+        # A user's files by their content: the same path with other traffic is another run.
+        for key in ("net_file", "routes_file"):
+            path = data["network"][key]
+            if path and Path(path).is_file():
+                data["network"][key] = hashlib.blake2b(Path(path).read_bytes(),
+                                                       digest_size=8).hexdigest()
         canonical = json.dumps(data, sort_keys=True).encode()
         return hashlib.blake2b(canonical, digest_size=4).hexdigest()
 
     def run_name(self) -> str:
-        return (f"{self.controller}-{self.volume_profile().name}-s{self.seed}-{self.layout}-"
-                f"{self.digest()}")
+        profile = "routes" if self.network.routes_file else self.volume_profile().name
+        return f"{self.controller}-{profile}-s{self.seed}-{self.layout}-{self.digest()}"
 
 
 _UNKNOWN = re.compile(r"^Object contains unknown field `(?P<field>[^`]*)`$")
@@ -210,6 +257,15 @@ def _one_line(exc: msgspec.ValidationError, data: dict[str, Any] | None = None) 
     if path and _FIELD_FIRST.match(match["msg"]):  # "loss must be ..." -> "channel.loss must be"
         return f"{path}.{match['msg']}"
     return f"{path}: {match['msg']}" if path else match["msg"]
+
+
+def flatten(data: dict[str, Any], prefix: str = "") -> Iterator[tuple[str, Any]]:
+    """Nested tables -> (dotted key, leaf value); TOML's `a.b = 1` and `[a] b = 1` agree."""
+    for key, value in data.items():
+        if isinstance(value, dict):
+            yield from flatten(value, f"{prefix}{key}.")
+        else:
+            yield f"{prefix}{key}", value
 
 
 def parse_value(text: str) -> Any:

@@ -101,6 +101,18 @@ TABLE_KEYS = (
 )
 
 
+def settings_line(config: dict) -> str:
+    """The run's main settings, then every other setting that is not the default."""
+    from sim.config import RunConfig, flatten
+
+    main = ("controller", "profile", "seed", "layout")
+    head = ", ".join(f"{k} {config.get(k)}" for k in main)
+    defaults = dict(flatten(RunConfig().to_dict()))
+    changed = [f"{k}={json.dumps(v)}" for k, v in flatten(config)
+               if k not in main and defaults.get(k, object()) != v]
+    return head + ("; non-default: " + ", ".join(changed) if changed else "; defaults otherwise")
+
+
 def summary_table(summary: dict) -> str:
     rows = [["segment", *[title for _, title in TABLE_KEYS]]]
     for seg in summary["segments"]:
@@ -114,6 +126,8 @@ def summary_table(summary: dict) -> str:
     outside = summary.get("waiting_to_enter_at_end")
     if outside and summary.get("complete", True):  # only the total delay counts them
         head += f", {outside} never entered (their entry lane stayed full)"
+    if "config" in summary:
+        head += "\n" + settings_line(summary["config"])
     return "\n".join([head, *lines])
 
 
@@ -164,6 +178,15 @@ def _add_config_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--routes", type=Path, metavar="FILE",
                    help="your own SUMO routes for --net (default: generated demand)")
     p.add_argument("--junction", metavar="ID", help="the controlled junction of --net")
+    p.add_argument("--end", type=float, metavar="S",
+                   help="with --routes: the run's length in s (default: the file's last "
+                        "departure)")
+    p.add_argument("--listen", action="append", metavar="ENDPOINT",
+                   help="a Zenoh endpoint the run listens on, for hosts started elsewhere, "
+                        "e.g. tcp/127.0.0.1:7447 (repeatable; docs/wire.md)")
+    p.add_argument("--external-host", action="append", metavar="NAME", dest="external_hosts",
+                   help="a host of the run that it does not start but waits for on --listen: "
+                        "itc, or vehicles (repeatable; examples/ has one)")
 
 
 def _add_replay_parser(sub: argparse._SubParsersAction) -> None:
@@ -294,6 +317,12 @@ def _overrides(args: argparse.Namespace) -> list[str]:
         sets.append(f"network.routes_file={json.dumps(str(args.routes))}")
     if args.junction is not None:
         sets.append(f"network.junction_id={json.dumps(args.junction)}")
+    if args.end is not None:
+        sets.append(f"end_s={json.dumps(args.end)}")
+    if args.listen:
+        sets.append(f"listen={json.dumps(args.listen)}")
+    if args.external_hosts:
+        sets.append(f"external_hosts={json.dumps(args.external_hosts)}")
     return sets
 
 
@@ -316,14 +345,21 @@ def writable_dir(path: Path) -> Path:
     return path
 
 
+def _note(message: str) -> None:
+    print(f"vtl: note: {message}", file=sys.stderr, flush=True)
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     from sim.pipeline.run import run
 
     cfg = resolve_config(args.config, _overrides(args))
     writable_dir(args.out)
+    if not args.quiet:
+        print(f"vtl run {cfg.run_name()}: {settings_line(cfg.to_dict())}", file=sys.stderr,
+              flush=True)
     progress = None if args.quiet else _Progress()
     try:
-        result = run(cfg, args.out, progress)
+        result = run(cfg, args.out, progress, _note)
     finally:
         if progress is not None:
             progress.close()

@@ -26,11 +26,13 @@ from comms.keys import RunKeys
 from comms.kinematics import VehicleLimits
 from comms.zenoh_transport import HostClock, Session
 from itc.config import ItcConfig
+from sim.config import ITC_HOST
 from sim.controllers import VehicleContext, controller_spec
+
+__all__ = ["ITC_HOST", "HostSpec", "ProcessHosts", "ThreadHosts", "build_host", "serve"]
 
 log = logging.getLogger(__name__)
 
-ITC_HOST = "itc"
 FIRST_TICK_TIMEOUT_S = 120.0  # SUMO start-up and demand generation happen before tick 1
 
 
@@ -46,10 +48,6 @@ class HostSpec(msgspec.Struct, frozen=True, kw_only=True):
     itc: ItcConfig | None = None  # the ITC's host only
     fleet: VehicleLimits | None = None  # the ITC's host only: what it may plan on
     agents: VehicleAgentConfig | None = None  # a vehicle host only
-
-
-def vehicle_host_names(n: int) -> tuple[str, ...]:
-    return ("vehicles",) if n == 1 else tuple(f"vehicles-{i}" for i in range(n))
 
 
 def build_host(spec: HostSpec) -> AgentHost:

@@ -1,11 +1,14 @@
 """One run: the scenario's files, the co-simulation's parts, the loop, and the outputs.
 
-`Run.execute()` prepares the SUMO files, opens the MCAP log, composes the pipeline
-(sim.pipeline.step: the SUMO driver as truth source, the air, the hosts over Zenoh,
-the step recorder), steps it until the profile has been played and the network has
-emptied (or the drain ran out), and writes summary.json. A run directory that holds an
-older run is cleared of that run's summary first, so an interrupted re-run never reads
-as done.
+`Run.execute()` prepares the SUMO files, opens the MCAP log (which stands alone: the
+configuration, the scenario's files and the junction's map are in it), composes the
+pipeline (sim.pipeline.step: the SUMO driver as truth source, the air, the hosts over
+Zenoh, the step recorder), steps it until the profile has been played and the network
+has emptied (or the drain ran out), and writes summary.json, with the resolved
+configuration in it. A run directory that holds an older run is cleared of that run's
+summary first, and the new one is written whole or not at all, so an interrupted
+re-run never reads as done. Hosts named in `external_hosts` are not started: the run
+waits for them to join on `listen`, and answers their query for the run's set-up.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ from pathlib import Path
 
 import msgspec
 
+from comms import wire
 from comms.channel import ChannelModel
 from comms.keys import RunKeys
 from comms.medium import Medium
@@ -29,16 +33,18 @@ from comms.transport import HostFailure
 from comms.units import NS_PER_S, s_to_ns
 from comms.zenoh_transport import ZenohTransport, open_session, run_socket_endpoint
 from itc.agent import ITC_ID
+from itc.conflicts import CONFLICT_WIDTH_M, conflict_zones
 from logs import records as rec
-from logs.metrics import Metrics
+from logs.metrics import Metrics, with_config
 from logs.recorder import Recorder
 from sim.config import RunConfig
-from sim.pipeline.hosts import ITC_HOST, HostSpec, ProcessHosts, ThreadHosts, vehicle_host_names
+from sim.pipeline.hosts import ITC_HOST, HostSpec, ProcessHosts, ThreadHosts
 from sim.pipeline.record import StepRecorder
 from sim.pipeline.roster import FixedAgent, Roster
 from sim.pipeline.step import CoSimulation
 from sim.sumo.driver import SumoDriver
 from sim.sumo.files import ScenarioFiles, prepare_scenario
+from sim.sumo.network import lane_shapes
 
 log = logging.getLogger(__name__)
 
@@ -99,8 +105,12 @@ class Run:
         cfg: RunConfig,
         out_root: Path,
         progress: Callable[[ProgressInfo], None] | None = None,
+        notify: Callable[[str], None] | None = None,
     ) -> None:
+        """notify: told what a user should know before the run (a light installed on their
+        network, a zone longer than an arm, hosts waited for); default: logged."""
         self.cfg = cfg
+        self.notify = notify
         self.name = cfg.run_name()
         self.out_dir = out_root / self.name
         # The Zenoh prefix is unique per process and start, so even two runs of the same
@@ -108,7 +118,7 @@ class Run:
         self.run_id = f"{cfg.digest()}-{os.getpid()}-{time.time_ns() % 10**9}"
         self.keys = RunKeys(self.run_id)
         self.progress = progress
-        self.profile = cfg.volume_profile()
+        self.profile = cfg.volume_profile()  # the routes file's own, once it is read
         self.metrics = Metrics()
         self.hosts: ThreadHosts | ProcessHosts | None = None  # set once the hosts are started
         self.t_ns = 0  # sim time of the last step taken
@@ -138,51 +148,86 @@ class Run:
                        fleet=cfg.fleet_limits())
         vehicles = [msgspec.structs.replace(itc, name=name, role="vehicles", itc=None,
                                             fleet=None, agents=cfg.agents)
-                    for name in vehicle_host_names(cfg.vehicle_hosts)]
+                    for name in cfg.host_names()[1:]]
         return [itc, *vehicles]
 
     def _roster(self, files: ScenarioFiles) -> Roster:
         """The road-side unit at the junction's centre (the scenario's place for it)."""
         rsu = FixedAgent(ITC_ID, ITC_HOST, (files.jmap.center_x_m, files.jmap.center_y_m))
-        return Roster([rsu], vehicle_host_names(self.cfg.vehicle_hosts))
+        return Roster([rsu], self.cfg.host_names()[1:])
+
+    def _open_log(self, files: ScenarioFiles, driver: SumoDriver) -> Recorder:
+        """The run's MCAP, with everything a reader needs to stand alone: what made it, its
+        configuration, the scenario's files and the junction's map."""
+        cfg = self.cfg
+        recorder = Recorder(self.out_dir / MCAP_FILE, sinks=(self.metrics,))
+        recorder.metadata("log", {"format": str(rec.LOG_FORMAT)})
+        recorder.metadata("run", {"name": self.name, "run_id": self.run_id,
+                                  "seed": str(cfg.seed), "layout": cfg.layout})
+        recorder.metadata("config", {"json": json.dumps(cfg.to_dict(), sort_keys=True)})
+        recorder.metadata("versions", versions(driver.version()))
+        for path in (files.net_file, files.routes_file, *files.additional_files):
+            recorder.attach(path.name, path.read_bytes(), "application/xml")
+        recorder.write("/run/setup", self._setup_record(files), 0)
+        zones = conflict_zones(files.jmap, CONFLICT_WIDTH_M)
+        recorder.write("/map/junction", rec.JunctionRecord(
+            junction=files.jmap,
+            conflict_zones=[rec.ConflictZone(movement=i, foe=j, from_m=a, to_m=b)
+                            for (i, j), (a, b) in sorted(zones.items())],
+            lanes=lane_shapes(files.net_file)), 0)
+        return recorder
+
+    def _run_info(self, specs: list[HostSpec]) -> bytes:
+        """The answer to `vtl/<run>/setup`: the external hosts' specs."""
+        return wire.encode(wire.RunInfo(
+            run_id=self.run_id, step_ns=self.cfg.step_ns,
+            hosts={s.name: msgspec.Raw(msgspec.json.encode(s)) for s in specs
+                   if s.name in self.cfg.external_hosts}))
 
     def execute(self) -> RunResult:
-        files = prepare_scenario(self.cfg, self.out_dir)
+        cfg = self.cfg
+        files = prepare_scenario(cfg, self.out_dir)
+        self.profile = files.profile
+        for note in files.notes:
+            self._notify(note)
         (self.out_dir / SUMMARY_FILE).unlink(missing_ok=True)  # an older run's: not ours
-        mcap_path = self.out_dir / MCAP_FILE
-        driver = SumoDriver(files.net_file, files.routes_file, files.jmap, self.cfg.step_s,
-                            self.cfg.seed, self.cfg.sumo.collision_mingap_factor,
+        driver = SumoDriver(files.net_file, files.routes_file, files.jmap, cfg.step_s,
+                            cfg.seed, cfg.sumo.collision_mingap_factor,
                             files.additional_files, files.tls_program, files.static_light,
                             files.displays)
-        recorder = Recorder(mcap_path, sinks=(self.metrics,))
-        recorder.metadata("run", {"name": self.name, "run_id": self.run_id,
-                                  "seed": str(self.cfg.seed), "layout": self.cfg.layout})
-        recorder.metadata("config", {"json": json.dumps(self.cfg.to_dict(), sort_keys=True)})
-        recorder.metadata("versions", versions(driver.version()))
-        recorder.write("/run/setup", self._setup_record(files), 0)
-        procs = self.cfg.layout == "procs"
-        listen: tuple[str, ...] = ()
+        recorder = self._open_log(files, driver)
+        procs = cfg.layout == "procs"
+        own: tuple[str, ...] = ()  # the run's private endpoint, for its host processes
         socket_path = None
         if procs:
             endpoint, socket_path = run_socket_endpoint(self.run_id)
             socket_path.unlink(missing_ok=True)
-            listen = (endpoint,)
-        session = open_session(listen=listen)
-        specs = self._specs(files, listen)
+            own = (endpoint,)
+        session = None
         hosts: ThreadHosts | ProcessHosts | None = None
         transport: ZenohTransport | None = None
         wall_start = time.perf_counter()
         try:
-            hosts = ProcessHosts(specs, self.out_dir) if procs else ThreadHosts(specs, session)
+            session = open_session(listen=(*own, *cfg.listen))
+            specs = self._specs(files, own)
+            built_in = [s for s in specs if s.name not in cfg.external_hosts]
+            hosts = ProcessHosts(built_in, self.out_dir) if procs else ThreadHosts(built_in,
+                                                                                   session)
             self.hosts = hosts
             transport = ZenohTransport(session, self.keys, tuple(s.name for s in specs),
-                                       self.cfg.host_timeout_s, hosts.health_check)
-            sim = CoSimulation(driver, Medium(ChannelModel(self.cfg.channel, self.cfg.seed),
-                                              self.cfg.step_ns),
+                                       cfg.host_timeout_s, hosts.health_check,
+                                       setup=self._run_info(specs))
+            sim = CoSimulation(driver, Medium(ChannelModel(cfg.channel, cfg.seed), cfg.step_ns),
                                transport, self._roster(files), StepRecorder(recorder),
                                light_hosts=frozenset({ITC_HOST}))
             driver.start()
-            transport.wait_ready(READY_TIMEOUT_S)
+            ready_s = READY_TIMEOUT_S
+            if cfg.external_hosts:
+                ready_s = max(ready_s, cfg.external_timeout_s)
+                self._notify(f"waiting up to {ready_s:g} s for external host(s) "
+                             f"{', '.join(cfg.external_hosts)} on {', '.join(cfg.listen)} "
+                             f"(run {self.run_id}; docs/wire.md says how to join)")
+            transport.wait_ready(ready_s)
             wall_start = time.perf_counter()
             self._loop(sim, driver, recorder, wall_start)
         except HostFailure as exc:
@@ -197,11 +242,18 @@ class Run:
             if transport is not None:
                 transport.close()
             driver.close()
-            session.close()
+            if session is not None:
+                session.close()
             if socket_path is not None:
                 socket_path.unlink(missing_ok=True)
             recorder.finish()  # a complete, readable file even when the run failed
-        return RunResult(self.out_dir, self._summary_from_file(), mcap_path)
+        return RunResult(self.out_dir, self._summary_from_file(), self.out_dir / MCAP_FILE)
+
+    def _notify(self, message: str) -> None:
+        if self.notify is not None:
+            self.notify(message)
+        else:
+            log.warning("%s", message)
 
     @staticmethod
     def _wall(start: float) -> float:
@@ -240,11 +292,12 @@ class Run:
             t_ns)
         wall = self._wall(wall_start)
         recorder.write("/run/progress", rec.Progress(segment=rec.RUN_ENDED, wall_s=wall), t_ns)
-        summary = self.metrics.summary()
+        summary = with_config(self.metrics.summary(), self.cfg.to_dict())
         recorder.write_summary(summary, t_ns)
         write_atomic(self.out_dir / SUMMARY_FILE, json.dumps(summary, indent=2) + "\n")
 
 
 def run(cfg: RunConfig, out_root: Path = Path("runs"),
-        progress: Callable[[ProgressInfo], None] | None = None) -> RunResult:
-    return Run(cfg, out_root, progress).execute()
+        progress: Callable[[ProgressInfo], None] | None = None,
+        notify: Callable[[str], None] | None = None) -> RunResult:
+    return Run(cfg, out_root, progress, notify).execute()

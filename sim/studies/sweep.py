@@ -35,7 +35,7 @@ from typing import Any
 
 import pandas as pd
 
-from sim.config import ConfigError, RunConfig, build_config, set_dotted
+from sim.config import ConfigError, RunConfig, build_config, flatten, set_dotted
 from sim.pipeline.run import SUMMARY_FILE
 from sim.termination import end_with_parent, sigterm_as_interrupt
 
@@ -55,15 +55,6 @@ class SweepError(ConfigError):
 
 
 # -- the sweep file -------------------------------------------------------------------
-
-def flatten(data: dict[str, Any], prefix: str = "") -> Iterator[tuple[str, Any]]:
-    """Nested tables -> (dotted key, leaf value); TOML's `a.b = 1` and `[a] b = 1` agree."""
-    for key, value in data.items():
-        if isinstance(value, dict):
-            yield from flatten(value, f"{prefix}{key}.")
-        else:
-            yield f"{prefix}{key}", value
-
 
 def assign(data: dict[str, Any], key: str, value: Any) -> None:
     """Set a dotted key in a nested dict (sim.config.set_dotted, a SweepError if it fails)."""

@@ -27,6 +27,7 @@ import msgspec
 import sumolib
 
 from comms.junction_map import Approach, JunctionMap, Movement
+from logs.records import LaneShape
 
 NET_FILE_NAME = "intersection.net.xml"
 LEGS: tuple[str, ...] = ("N", "E", "S", "W")
@@ -123,7 +124,6 @@ def _connections_xml(cfg: IntersectionConfig) -> str:
 
 def _netconvert_command(out_name: str) -> list[str]:
     return [
-        sumolib.checkBinary("netconvert"),
         "--node-files", "intersection.nod.xml",
         "--edge-files", "intersection.edg.xml",
         "--connection-files", "intersection.con.xml",
@@ -144,12 +144,11 @@ def _error_line(stderr: str) -> str:
     return lines[-1] if lines else "(no output)"
 
 
-def _run_netconvert(out_dir: Path, out_name: str) -> None:
+def _run_netconvert(out_dir: Path, args: list[str]) -> None:
     try:
         # cwd=out_dir: the file names netconvert records in its header stay relative.
-        result = subprocess.run(
-            _netconvert_command(out_name), cwd=out_dir, capture_output=True, text=True, check=False
-        )
+        result = subprocess.run([sumolib.checkBinary("netconvert"), *args], cwd=out_dir,
+                                capture_output=True, text=True, check=False)
     except FileNotFoundError as exc:
         raise ScenarioError(
             f"netconvert not found ({exc}); install the eclipse-sumo package"
@@ -177,10 +176,20 @@ def build_intersection(cfg: IntersectionConfig, out_dir: Path) -> Path:
     (out_dir / "intersection.nod.xml").write_text(_nodes_xml(cfg), encoding="utf-8")
     (out_dir / "intersection.edg.xml").write_text(_edges_xml(cfg), encoding="utf-8")
     (out_dir / "intersection.con.xml").write_text(_connections_xml(cfg), encoding="utf-8")
-    _run_netconvert(out_dir, NET_FILE_NAME)
+    _run_netconvert(out_dir, _netconvert_command(NET_FILE_NAME))
     net_path = out_dir / NET_FILE_NAME
     _strip_timestamp(net_path)
     return net_path
+
+
+def install_traffic_light(net_path: Path, junction_id: str, out_path: Path) -> Path:
+    """A copy of the network with a traffic light (netconvert's default program) at the
+    junction, written to out_path; the original is left as it is."""
+    _run_netconvert(out_path.parent, [
+        "--sumo-net-file", str(Path(net_path).resolve()), "--tls.set", junction_id,
+        "--output-file", out_path.name, "--xml-validation", "never"])
+    _strip_timestamp(out_path)
+    return out_path
 
 
 # --- reading --------------------------------------------------------------------------------
@@ -344,6 +353,19 @@ def _in_link_order(
     for m in movements:
         first_movement.setdefault(m.from_edge, m.index)
     return sorted(edges, key=lambda e: first_movement.get(e.getID(), len(movements)))
+
+
+def lane_shapes(net_path: Path) -> list[LaneShape]:
+    """Every lane of the network but the internal ones, for a log's picture of the scene."""
+    net = _load_net(net_path)
+    out = []
+    for edge in net.getEdges(withInternal=False):
+        for lane in edge.getLanes():
+            out.append(LaneShape(
+                lane_id=lane.getID(), edge_id=edge.getID(),
+                shape=[(round(x, 3), round(y, 3)) for x, y, *_ in lane.getShape()],
+                width_m=lane.getWidth(), speed_mps=lane.getSpeed()))
+    return out
 
 
 def read_junction_map(net_path: Path, junction_id: str) -> JunctionMap:

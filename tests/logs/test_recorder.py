@@ -13,6 +13,7 @@ from comms.wire import AgentLog
 from logs import records as rec
 from logs.reader import LogError, RunLog, iter_records, read_log
 from logs.recorder import Recorder
+from logs.records import LOG_FORMAT
 from sim.cli import main
 from tests import factories
 
@@ -165,3 +166,24 @@ def test_a_file_cut_inside_its_magic_is_truncated_not_an_error(tmp_path: Path) -
 def test_a_missing_file_is_a_log_error(tmp_path: Path) -> None:
     with pytest.raises(LogError, match="not found"):
         list(iter_records(tmp_path / "nope.mcap"))
+
+
+def test_a_log_of_a_newer_format_says_so_in_one_line(tmp_path: Path) -> None:
+    path = tmp_path / "future.mcap"
+    recorder = Recorder(path)
+    recorder.metadata("log", {"format": str(LOG_FORMAT + 1)})
+    recorder.finish()
+    with pytest.raises(LogError, match=f"format {LOG_FORMAT + 1}, newer than this vtl reads"
+                                       f" \\(up to {LOG_FORMAT}\\): update vtl") as info:
+        list(iter_records(path))
+    assert "\n" not in str(info.value)
+
+
+def test_attachments_are_read_back(tmp_path: Path) -> None:
+    path = tmp_path / "att.mcap"
+    recorder = Recorder(path)
+    recorder.attach("x.net.xml", b"<net/>", "application/xml")
+    recorder.finish()
+    log = RunLog(path)
+    list(iter_records(path, log))
+    assert log.attachments == {"x.net.xml": b"<net/>"} and log.format == 1

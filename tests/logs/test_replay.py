@@ -61,7 +61,9 @@ def test_replay_table(capsys: pytest.CaptureFixture[str], run_dir: Path) -> None
     code, out, err = replay(capsys, str(run_dir / "run.mcap"))
     assert code == 0, err
     assert "controller fixed, seed 2" in out
-    assert len(out.strip().splitlines()) == 1 + 1 + 5 + 1  # head, titles, segments, run
+    assert "controller fixed, profile smoke, seed 2, layout inproc; non-default:" in out
+    # head, its settings, titles, segments, run
+    assert len(out.strip().splitlines()) == 1 + 1 + 1 + 5 + 1
 
 
 @pytest.mark.slow

@@ -44,8 +44,10 @@ def cli_run(out_root: Path, *args: str) -> CliRun:
 
 
 def comparable(summary: dict) -> dict:
-    """A summary without what may differ between equal runs: wall-clock fields and the name."""
-    out = copy.deepcopy({k: v for k, v in summary.items() if k not in (*WALL_KEYS, "run_name")})
+    """A summary without what may differ between equal runs: wall-clock fields, the name and
+    the configuration (whose layout, say, differs)."""
+    out = copy.deepcopy({k: v for k, v in summary.items()
+                         if k not in (*WALL_KEYS, "run_name", "config")})
     out["segments"] = [{k: v for k, v in seg.items() if k not in WALL_KEYS}
                        for seg in summary["segments"]]
     return out

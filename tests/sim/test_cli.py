@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 from sim.cli import main
+from sim.config import resolve_config
 from tests.sim.conftest import CliRun, cli_run
 
 
@@ -178,3 +179,14 @@ def test_the_run_table_says_how_many_never_entered_only_of_a_whole_run() -> None
             "unfinished": 3, "segments": [], "waiting_to_enter_at_end": 4}
     assert "4 never entered" in summary_table({**base, "complete": True}).splitlines()[0]
     assert "never entered" not in summary_table({**base, "complete": False}).splitlines()[0]
+
+
+def test_the_settings_line_names_every_setting_that_is_not_the_default() -> None:
+    from sim.cli.commands import settings_line
+
+    cfg = resolve_config(sets=["channel.loss=0.2", "itc.fixed.green_s=20", "seed=3"])
+    line = settings_line(cfg.to_dict())
+    assert line.startswith("controller fixed, profile short, seed 3, layout inproc; non-default:")
+    assert "channel.loss=0.2" in line and "itc.fixed.green_s=20.0" in line
+    assert "drain_s" not in line  # a default is not named
+    assert settings_line(resolve_config().to_dict()).endswith("; defaults otherwise")

@@ -10,7 +10,8 @@ from collections.abc import Callable
 import pytest
 from mcap.reader import make_reader
 
-from logs.reader import iter_records
+from logs.reader import RunLog, iter_records
+from logs.records import LOG_FORMAT, JunctionRecord
 from tests.sim.conftest import CliRun, comparable
 
 pytestmark = pytest.mark.slow
@@ -155,7 +156,7 @@ def test_separate_processes_give_the_same_summary(reference: CliRun,
 
 # -- the MCAP file, read by the mcap library itself ---------------------------------------
 
-REQUIRED_TOPICS = ("/run/setup", "/sim/ground_truth", "/sim/departed", "/v2x/tx",
+REQUIRED_TOPICS = ("/run/setup", "/map/junction", "/sim/ground_truth", "/sim/departed", "/v2x/tx",
                    "/v2x/delivered", "/agents/log", "/run/summary")
 
 
@@ -203,3 +204,26 @@ def test_mcap_log_times_are_steps_and_ordered_per_channel(reference: CliRun) -> 
     assert messages > 500
     assert last["/sim/ground_truth"] == 500 * STEP_NS  # 50 s
     assert summary_data == reference.summary
+
+
+def test_the_log_stands_alone(reference: CliRun) -> None:
+    """Everything replay needs is in the MCAP: its format, the resolved configuration, the
+    scenario's files and the junction's map; summary.json carries the configuration too."""
+    log = RunLog(reference.mcap)
+    records = {topic: r for topic, r, _ in iter_records(reference.mcap, log)
+               if topic in ("/map/junction", "/run/setup")}
+    assert log.format == LOG_FORMAT
+    assert log.config == reference.summary["config"]
+    assert log.config["profile"] == "smoke"
+    for name in ("intersection.net.xml", "demand.rou.xml"):
+        assert log.attachments[name] == (reference.run_dir / name).read_bytes(), name
+    scene = records["/map/junction"]
+    assert isinstance(scene, JunctionRecord)
+    assert scene.junction.junction_id == "C" and len(scene.junction.movements) == 16
+    assert all(len(m.shape) >= 2 for m in scene.junction.movements)
+    assert {z.movement for z in scene.conflict_zones} == {
+        m.index for m in scene.junction.movements if m.foes}
+    lanes = {lane.lane_id for lane in scene.lanes}
+    assert {lane for a in scene.junction.approaches for lane in a.lane_ids} <= lanes
+    assert len(lanes) == 16 and all(lane.speed_mps == pytest.approx(13.89)
+                                    for lane in scene.lanes)

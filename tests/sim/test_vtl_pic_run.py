@@ -98,3 +98,24 @@ def test_listening_less_changes_nothing_a_car_does(smoke_run: Callable[..., CliR
     assert rule.summary["frames_sent"] == everything.summary["frames_sent"]
     assert rule.summary["frames_delivered"] < 0.9 * everything.summary["frames_delivered"]
     assert rule.summary["collisions"] == 0 and rule.summary["evs"] > 0
+
+
+def test_cars_that_never_hear_the_light_stop_before_the_line_and_are_counted(
+        smoke_run: Callable[..., CliRun]) -> None:
+    """Every SignalState lost: no car ever hears another's light. Each obeys only what it
+    heard itself, so none crosses: they stop at their lines (fail-safe stops, counted),
+    and nothing collides. Losing the light changes the run (it used not to: the
+    junction's signal head, not each car, heard it)."""
+    deaf = smoke_run("--controller", "vtl-pic", "--set", "channel.frames.SignalState.loss=1.0")
+    s = deaf.summary
+    assert s["collisions"] == 0
+    assert s["failsafe_stops"] > 0
+    assert s["throughput_pcu_ln_h"] == 0 and s["arrived"] == 0
+    crossed = set()
+    for topic, record, _ in iter_records(deaf.mcap):
+        if topic == "/sim/ground_truth":
+            crossed |= {vid for vid, d in zip(record.ids, record.dist_to_stop_m,  # type: ignore[attr-defined]
+                                              strict=True) if d < 0}
+    assert crossed == set()  # not one vehicle past its stop line
+    sent, _ = _sent(deaf)
+    assert sent["SignalState"] > 0  # the lights ran; nobody heard them
