@@ -14,8 +14,6 @@ import tempfile
 import time
 from pathlib import Path
 
-import libsumo
-
 from sim.config import resolve_config
 from sim.pipeline.run import run
 from sim.sumo.driver import SumoDriver
@@ -51,7 +49,7 @@ def main() -> None:
         result = run(cfg, Path(tmp))
     full = result.summary["rtf"]
     print(f"profile {cfg.volume_profile().name}, {end_s:.0f} s simulated, layout {cfg.layout}, "
-          f"SUMO {libsumo.getVersion()[1]}")
+          f"SUMO {SumoDriver.version()}")
     print(f"  SUMO alone (driver stepping, subscriptions): rtf {alone:8.1f}")
     print(f"  vtl run (agents, radio, recording):          rtf {full:8.1f}")
     print(f"  vtl run costs {alone / full:.1f}x SUMO alone; "

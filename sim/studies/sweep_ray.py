@@ -1,7 +1,7 @@
 """The Ray backend of a sweep: one Ray task per run, on a local Ray instance or a cluster.
 
 A task makes its run exactly as a thread of the local backend does (`Workers.execute`:
-the run in its own process `python -m sim.studies.sweep OUT_DIR` with its own libsumo and Zenoh
+the run in its own process `python -m sim.studies.runs OUT_DIR` with its own libsumo and Zenoh
 prefix, its log in OUT_DIR/logs/, retried once), on whichever node Ray places it. This
 process, the driver, only submits the tasks, reports their outcomes and writes the
 results tables; so every node must see OUT_DIR at the same path (a shared filesystem)
@@ -16,7 +16,7 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
-from sim.studies.sweep import (
+from sim.studies.runs import (
     LOG_DIR,
     Outcomes,
     PlannedRun,

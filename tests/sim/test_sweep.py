@@ -371,12 +371,12 @@ def test_stop_asks_workers_to_finish_then_kills_the_stubborn(
         tmp_path: Path, mode: str, monkeypatch: pytest.MonkeyPatch) -> None:
     import threading
 
-    import sim.studies.sweep as sweep_module
+    import sim.studies.runs as runs_module
 
-    monkeypatch.setattr(sweep_module, "STOP_GRACE_S", 1.0)
+    monkeypatch.setattr(runs_module, "STOP_GRACE_S", 1.0)
     worker = write(tmp_path, GRACEFUL, "worker.py")
     (run, *_) = plan(parse_sweep({"grid": {"seed": [1]}}, "s.toml", "s"))
-    pool = sweep_module.Workers([sys.executable, str(worker), mode], tmp_path)
+    pool = runs_module.Workers([sys.executable, str(worker), mode], tmp_path)
     outcomes: list[RunOutcome] = []
     thread = threading.Thread(target=lambda: outcomes.append(pool.execute(run)))
     thread.start()
