@@ -11,6 +11,8 @@ its own type's limits, the junction's map and its inbox.
 
 from __future__ import annotations
 
+from typing import Annotated
+
 import msgspec
 
 from agents.junction import Crossing, JunctionKnowledge
@@ -24,6 +26,7 @@ from comms.kinematics import (
     stop_speed,
     time_to_line,
 )
+from comms.quantities import NonNegative, Positive, PositiveInt
 from comms.radio import Radio
 from comms.units import NS_PER_S, s_to_ns
 from comms.wire import (
@@ -43,27 +46,28 @@ _HALT_MPS = 0.1  # SUMO's halting threshold
 # A vehicle halted this close to its stop line is the one the light holds, not a follower
 # in a queue (SUMO stops at a red light within a metre or so of the line).
 _STOPPED_AT_LINE_M = 5.0
+BeaconHz = Annotated[float, msgspec.Meta(gt=0.0, le=100.0)]
 
 
 class VehicleAgentConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """Vehicle-side radio behaviour."""
 
-    beacon_hz: float = 10.0  # ETSI CAM / SAE BSM nominal rate
-    ev_request_interval_s: float = 0.5  # an EV repeats EvRequest this often until acknowledged
-    ev_request_dist_m: float = 200.0  # an EV asks for priority within this distance of the line
-    ev_clear_repeats: int = 3  # EvClear is sent this many times (it may be lost)
+    beacon_hz: BeaconHz = 10.0  # ETSI CAM / SAE BSM nominal rate
+    ev_request_interval_s: Positive = 0.5  # an EV repeats EvRequest this often until acknowledged
+    ev_request_dist_m: Positive = 200.0  # an EV asks for priority within this distance of the line
+    ev_clear_repeats: PositiveInt = 3  # EvClear is sent this many times (it may be lost)
     # -- at a reservation-controlled (unsignalled) junction ---------------------------
     # Braking to stop before the line without a reservation (or, under a virtual light,
     # at its red, or at a yellow it can still stop for at this rate).
-    failsafe_decel_mps2: float = 3.0
-    stop_margin_m: float = 1.0  # a fail-safe stop ends this far before the stop line
+    failsafe_decel_mps2: Positive = 3.0
+    stop_margin_m: NonNegative = 1.0  # a fail-safe stop ends this far before the stop line
     # A vehicle times its arrival with its own type's limits (Spawn.limits): it accelerates
     # to the line at its accel, SUMO brakes it for a turn's lower speed limit at its decel,
     # and it drives at most at the lower of its top speed and its approach's speed limit.
     # An early vehicle glides: it keeps the constant speed that brings it to the line at its
     # time, changing to the line's speed at the last moment (it crosses at speed, without
     # stopping). A glide slower than this is not driven: the vehicle waits instead.
-    min_glide_mps: float = 3.0
+    min_glide_mps: Positive = 3.0
     # SUMO speed mode while approaching it: 55 = 31 (safe speed, accel/decel limits, red
     # light) without bit 3 (right of way at intersections) and with bit 5 (disregard right
     # of way inside the junction): SUMO arbitrates nothing, collisions show.
@@ -75,21 +79,6 @@ class VehicleAgentConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unkno
     junction_lane_change_mode: int = 513
     # -- at a vtl-pic junction: the virtual light the vehicles run themselves ---------
     vtl_pic: VtlPicConfig = VtlPicConfig()
-
-    def __post_init__(self) -> None:
-        if not 0 < self.beacon_hz <= 100:
-            raise ValueError(f"beacon_hz must be in (0, 100], got {self.beacon_hz}")
-        if self.ev_request_interval_s <= 0:
-            raise ValueError(f"ev_request_interval_s must be > 0, got {self.ev_request_interval_s}")
-        if self.ev_request_dist_m <= 0:
-            raise ValueError(f"ev_request_dist_m must be > 0, got {self.ev_request_dist_m}")
-        if self.ev_clear_repeats < 1:
-            raise ValueError(f"ev_clear_repeats must be >= 1, got {self.ev_clear_repeats}")
-        for name in ("failsafe_decel_mps2", "min_glide_mps"):
-            if getattr(self, name) <= 0:
-                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
-        if self.stop_margin_m < 0:
-            raise ValueError(f"stop_margin_m must be >= 0, got {self.stop_margin_m}")
 
 
 def every_n_steps(interval_s: float, step_ns: int) -> int:

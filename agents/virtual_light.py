@@ -15,6 +15,7 @@ import msgspec
 
 from comms.frames import SignalState
 from comms.junction_map import JunctionMap
+from comms.quantities import NonNegative, Positive
 from comms.signal_groups import AXES, all_red_towards, approach_state, axis_state, yellow_towards
 from comms.units import s_to_ns
 
@@ -26,39 +27,30 @@ _COLORS = "Gyr"
 class VtlPicConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """VTL-PIC (Viriyasitavat and Tonguz 2012): the virtual light the vehicles run."""
 
-    green_s: float = 30.0  # per phase, as `itc.fixed` (the paper's cycle not known to us)
-    yellow_s: float = 3.0  # as `itc.fixed`
-    all_red_s: float = 2.0  # as `itc.fixed`
+    green_s: Positive = 30.0  # per phase, as `itc.fixed` (the paper's cycle not known to us)
+    yellow_s: Positive = 3.0  # as `itc.fixed`
+    all_red_s: NonNegative = 2.0  # as `itc.fixed`
     # Cars within this distance of their stop line take part. Any two of them are then
     # within 2 x (140 m + ~10 m to the junction centre) = 300 m, the radio range, so they
     # all hear each other (with 200 m, cars on opposite legs did not, and two lights ran).
-    zone_m: float = 140.0
-    spat_interval_s: float = 1.0  # the leader broadcasts SignalState this often and on changes
+    zone_m: Positive = 140.0
+    spat_interval_s: Positive = 1.0  # the leader broadcasts SignalState this often and on changes
     # A light not heard for this long is dead (3 missed broadcasts): an election follows.
-    light_timeout_s: float = 3.0
+    light_timeout_s: Positive = 3.0
     # A vehicle that sees another as the rightful leader starts a light itself when none
     # has been heard for light_timeout_s + this (the other may not see it the same way).
-    election_grace_s: float = 1.0
-    neighbour_timeout_s: float = 1.0  # forget a neighbour not heard for this long
+    election_grace_s: NonNegative = 1.0
+    neighbour_timeout_s: Positive = 1.0  # forget a neighbour not heard for this long
     # A car takes the cars' beacons in only while its view can matter (docs/baselines.md):
     # from this far before the zone (or twice neighbour_timeout_s of travel at its own
     # speed, if farther; 20 m is 1.4 s at the 13.89 m/s limit, so its view is whole when
     # it enters the zone) up to its stop line, while it leads, and for listen_after_s
     # after it left the zone (a leader may still name it successor until its view of the
     # car times out, neighbour_timeout_s, and the hand-over takes the latency to arrive).
-    listen_margin_m: float = 20.0
-    listen_after_s: float = 2.0
+    listen_margin_m: NonNegative = 20.0
+    listen_after_s: NonNegative = 2.0
     listen_all: bool = False  # take every beacon always (the rule off, to compare)
-    ev_hold_max_s: float = 60.0  # an EV's green ends at the latest this long after its request
-
-    def __post_init__(self) -> None:
-        for name in ("green_s", "yellow_s", "zone_m", "spat_interval_s", "light_timeout_s",
-                     "neighbour_timeout_s", "ev_hold_max_s"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
-        for name in ("all_red_s", "election_grace_s", "listen_margin_m", "listen_after_s"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+    ev_hold_max_s: Positive = 60.0  # an EV's green ends at the latest this long after its request
 
 
 class LightPlan:

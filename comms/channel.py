@@ -18,6 +18,7 @@ import numpy.typing as npt
 
 from comms.frames import FRAME_TYPES
 from comms.keyed_random import uniform
+from comms.quantities import NonNegative, Probability
 from comms.units import ms_to_ns
 
 # Drop reasons, as recorded. The index of a reason is its code in `Fates.reason`.
@@ -29,55 +30,32 @@ _PURPOSE_LOSS = 1
 _PURPOSE_JITTER = 2
 
 
-def _check_probability(name: str, value: float | None) -> None:
-    if value is not None and not 0.0 <= value <= 1.0:
-        raise ValueError(f"{name} must be a probability in [0, 1], got {value}")
-
-
-def _check_non_negative(name: str, value: float | None) -> None:
-    if value is not None and value < 0:
-        raise ValueError(f"{name} must be >= 0, got {value}")
-
-
 class FrameChannelConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """Per-frame-type overrides; a field left unset takes the channel-wide value."""
 
-    loss: float | None = None
-    latency_ms: float | None = None
-    jitter_ms: float | None = None
-    range_m: float | None = None
-
-    def check(self, prefix: str) -> None:
-        """Validate; called by ChannelConfig so that errors name the frame type."""
-        _check_probability(f"{prefix}loss", self.loss)
-        _check_non_negative(f"{prefix}latency_ms", self.latency_ms)
-        _check_non_negative(f"{prefix}jitter_ms", self.jitter_ms)
-        _check_non_negative(f"{prefix}range_m", self.range_m)
+    loss: Probability | None = None
+    latency_ms: NonNegative | None = None
+    jitter_ms: NonNegative | None = None
+    range_m: NonNegative | None = None
 
 
 class ChannelConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """The radio channel: range cutoff, i.i.d. loss, fixed latency plus uniform jitter."""
 
-    loss: float = 0.0  # i.i.d. probability that a frame does not reach a receiver
+    loss: Probability = 0.0  # i.i.d. probability that a frame does not reach a receiver
     # One-hop 802.11p latency at low channel load is a few milliseconds.
-    latency_ms: float = 2.0
-    jitter_ms: float = 0.0  # extra latency, uniform in [0, jitter_ms)
+    latency_ms: NonNegative = 2.0
+    jitter_ms: NonNegative = 0.0  # extra latency, uniform in [0, jitter_ms)
     # Reliable 802.11p range in urban line of sight is roughly 300 m.
-    range_m: float = 300.0
+    range_m: NonNegative = 300.0
     frames: dict[str, FrameChannelConfig] = {}  # keyed by frame type name, e.g. "Beacon"
 
     def __post_init__(self) -> None:
-        _check_probability("loss", self.loss)
-        _check_non_negative("latency_ms", self.latency_ms)
-        _check_non_negative("jitter_ms", self.jitter_ms)
-        _check_non_negative("range_m", self.range_m)
         unknown = sorted(set(self.frames) - set(FRAME_TYPES))
         if unknown:
             raise ValueError(
                 f"frames.{unknown[0]} is not a frame type; choose from {', '.join(FRAME_TYPES)}"
             )
-        for name, override in sorted(self.frames.items()):
-            override.check(f"frames.{name}.")
 
     def link(self, frame_type: str) -> LinkParams:
         """The resolved parameters for one frame type."""

@@ -14,13 +14,14 @@ import re
 import tomllib
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import msgspec
 
 from agents.vehicle import VehicleAgentConfig
 from comms.channel import ChannelConfig
 from comms.kinematics import VehicleLimits, fleet_limits
+from comms.quantities import NonNegative, NonNegativeInt, Positive
 from comms.units import s_to_ns
 from itc.config import ItcConfig
 from sim.controllers import controller_names
@@ -30,6 +31,8 @@ from sim.sumo.demand import DemandConfig
 from sim.sumo.network import IntersectionConfig
 
 ITC_HOST = "itc"  # the host of the road-side unit
+StepS = Annotated[float, msgspec.Meta(ge=0.001, le=1.0)]  # SUMO's step, s
+HostCount = Annotated[int, msgspec.Meta(ge=1, le=64)]
 _ENDPOINT = re.compile(r"^[a-z][a-z0-9-]*/\S+$")  # a Zenoh locator: tcp/HOST:PORT, ...
 
 
@@ -58,14 +61,8 @@ class SumoConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_field
     """Options passed to SUMO. Collision checks stay on; they are never a knob here."""
 
     # 0 counts only physical overlap as a collision (SUMO's default also counts minGap breaches).
-    collision_mingap_factor: float = 0.0
+    collision_mingap_factor: NonNegative = 0.0
     actuated: ActuatedConfig = ActuatedConfig()  # SUMO's program for controller `actuated`
-
-    def __post_init__(self) -> None:
-        if self.collision_mingap_factor < 0:
-            raise ValueError(
-                f"collision_mingap_factor must be >= 0, got {self.collision_mingap_factor}"
-            )
 
 
 # The driver model of every vehicle type (demand.car and demand.ev) that the fleet
@@ -87,24 +84,24 @@ class RunConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     # long as the profile's: another peak, say [400, 800, 1000, 800, 400]. Empty: the
     # profile's own volumes.
     volumes_pcu_per_lane_h: tuple[float, ...] = ()
-    seed: int = 1
+    seed: NonNegativeInt = 1
     fleet: Literal["cav", "human"] = "cav"  # the driver model; see FLEETS
     layout: Literal["inproc", "procs"] = "inproc"
-    step_s: float = 0.1  # simulation step; beacons at 10 Hz need <= 0.1 s
+    step_s: StepS = 0.1  # simulation step; beacons at 10 Hz need <= 0.1 s
     # With a user's routes file (network.routes_file, --routes): the run's length, s; 0, up
     # to the file's last departure. (A built-in profile has its own length.)
-    end_s: float = 0.0
+    end_s: NonNegative = 0.0
     # After the profile ends the run goes on until the network is empty, at most this long.
-    drain_s: float = 120.0
-    vehicle_hosts: int = 1  # with layout "procs": how many vehicle host processes
-    host_timeout_s: float = 30.0  # a host that does not answer a step within this aborts the run
+    drain_s: NonNegative = 120.0
+    vehicle_hosts: HostCount = 1  # with layout "procs": how many vehicle host processes
+    host_timeout_s: Positive = 30.0  # a host that does not answer a step within this aborts the run
     # Zenoh endpoints the driver listens on, for hosts started by someone else or on other
     # machines (e.g. "tcp/0.0.0.0:7447"; docs/wire.md). Empty: none beyond the run's own.
     listen: tuple[str, ...] = ()
     # Hosts of the run that it does not start itself: it waits for them to join on
     # `listen` ("itc", or a vehicle host: "vehicles", or "vehicles-<i>" with several).
     external_hosts: tuple[str, ...] = ()
-    external_timeout_s: float = 300.0  # how long the run waits for its external hosts
+    external_timeout_s: Positive = 300.0  # how long the run waits for its external hosts
     scenario: IntersectionConfig = IntersectionConfig()
     demand: DemandConfig = DemandConfig()
     channel: ChannelConfig = ChannelConfig()
@@ -129,8 +126,6 @@ class RunConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
         if self.volumes_pcu_per_lane_h and self.network.routes_file:
             raise ValueError("volumes_pcu_per_lane_h makes the demand: it cannot go with "
                              "network.routes_file (--routes); give one of them")
-        if not 0.001 <= self.step_s <= 1.0:
-            raise ValueError(f"step_s must be within [0.001, 1], got {self.step_s}")
         profile = self.volume_profile()  # the ramp must take the volumes
         most_pcu_h = 3600.0 / self.step_s * self.demand.mean_pcu  # one vehicle per lane-step
         for segment in profile.segments:
@@ -139,19 +134,9 @@ class RunConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
                     f"{segment.pcu_per_lane_h:g} pcu/lane/h is more than a lane can release "
                     f"at one vehicle per step of {self.step_s} s ({most_pcu_h:g}); lower "
                     "volumes_pcu_per_lane_h (or step_s)")
-        if self.end_s < 0:
-            raise ValueError(f"end_s must be >= 0, got {self.end_s}")
         if self.end_s and not self.network.routes_file:
             raise ValueError("end_s is the length of a run on a user's routes file: give "
                              "--routes FILE with --end (a built-in profile has its own length)")
-        if self.drain_s < 0:
-            raise ValueError(f"drain_s must be >= 0, got {self.drain_s}")
-        if not 1 <= self.vehicle_hosts <= 64:
-            raise ValueError(f"vehicle_hosts must be within [1, 64], got {self.vehicle_hosts}")
-        if self.host_timeout_s <= 0:
-            raise ValueError(f"host_timeout_s must be > 0, got {self.host_timeout_s}")
-        if self.external_timeout_s <= 0:
-            raise ValueError(f"external_timeout_s must be > 0, got {self.external_timeout_s}")
         for endpoint in self.listen:
             if not _ENDPOINT.match(endpoint):
                 raise ValueError(f"listen: {endpoint!r} is not a Zenoh endpoint; give "
@@ -164,8 +149,6 @@ class RunConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
         if self.external_hosts and not self.listen:
             raise ValueError("external_hosts need an endpoint to join on: give listen "
                              "(--listen tcp/HOST:PORT)")
-        if self.seed < 0:
-            raise ValueError(f"seed must be >= 0, got {self.seed}")
         if not self.network.net_file and self.itc.zone_radius_m >= self.scenario.leg_length_m:
             raise ValueError(
                 f"itc.zone_radius_m ({self.itc.zone_radius_m}) must be below "
@@ -221,6 +204,7 @@ class RunConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
 _UNKNOWN = re.compile(r"^Object contains unknown field `(?P<field>[^`]*)`$")
 _FIELD_FIRST = re.compile(r"^[A-Za-z_][\w.]* (must|needs|is) ")
 _AT = re.compile(r"^(?P<msg>.*) - at `\$(?P<path>[^`]*)`$")
+_BOUND = re.compile(r"^Expected `(?:float|int)` (?P<op>[<>]=?) (?P<bound>\S+)$")
 
 
 def _named_keys(path: str, data: dict[str, Any], field: str) -> str:
@@ -254,9 +238,22 @@ def _one_line(exc: msgspec.ValidationError, data: dict[str, Any] | None = None) 
     if unknown:
         key = f"{path}.{unknown['field']}" if path else unknown["field"]
         return f"unknown config key {key!r}"
+    bound = _BOUND.match(match["msg"])
+    if bound and path:  # a field's constraint (comms.quantities): name the key and the value
+        limit = float(bound["bound"])
+        return (f"{path} must be {bound['op']} {limit:g}, got "
+                f"{_value_at(data or {}, path)!r}")
     if path and _FIELD_FIRST.match(match["msg"]):  # "loss must be ..." -> "channel.loss must be"
         return f"{path}.{match['msg']}"
     return f"{path}: {match['msg']}" if path else match["msg"]
+
+
+def _value_at(data: dict[str, Any], path: str) -> Any:
+    """The value the user gave at a dotted key (None when not found)."""
+    node: Any = data
+    for part in path.split("."):
+        node = node.get(part) if isinstance(node, dict) else None
+    return node
 
 
 def flatten(data: dict[str, Any], prefix: str = "") -> Iterator[tuple[str, Any]]:

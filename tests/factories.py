@@ -71,6 +71,19 @@ def junction_map(tls_id: str = "C", center_xy: tuple[float, float] = (0.0, 0.0))
     )
 
 
+def config_error(*sets: str) -> str:
+    """The one-line error a run's configuration with these --set values gives."""
+    from sim.config import ConfigError, resolve_config
+
+    try:
+        resolve_config(sets=sets)
+    except ConfigError as exc:
+        message = str(exc)
+        assert "\n" not in message
+        return message
+    raise AssertionError(f"no error for {sets}")
+
+
 def turns_of(jmap: JunctionMap) -> dict[tuple[str, str], str]:
     return {(m.from_edge, m.to_edge): m.turn for m in jmap.movements}
 

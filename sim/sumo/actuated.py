@@ -15,6 +15,8 @@ from pathlib import Path
 
 import msgspec
 
+from comms.quantities import NonNegative, Positive
+
 ACTUATED_FILE_NAME = "actuated.add.xml"
 PROGRAM_ID = "vtl-actuated"
 
@@ -22,22 +24,16 @@ PROGRAM_ID = "vtl-actuated"
 class ActuatedConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """Parameters of SUMO's actuated program; defaults are SUMO's own (netconvert, MSActuated)."""
 
-    min_green_s: float = 5.0  # netconvert --tls.min-dur default
-    max_green_s: float = 50.0  # netconvert --tls.max-dur default
-    max_gap_s: float = 3.0  # SUMO max-gap default: a longer time gap at a detector ends green
-    detector_gap_s: float = 2.0  # SUMO detector-gap default: loops this many s before the line
-    passing_time_s: float = 1.9  # SUMO passing-time default
+    min_green_s: Positive = 5.0  # netconvert --tls.min-dur default
+    max_green_s: Positive = 50.0  # netconvert --tls.max-dur default
+    max_gap_s: Positive = 3.0  # SUMO max-gap: a longer time gap at a detector ends green
+    detector_gap_s: NonNegative = 2.0  # SUMO detector-gap: loops this many s before the line
+    passing_time_s: Positive = 1.9  # SUMO passing-time default
     # All-red after each yellow, as in `fixed` and `etlsa` (netconvert's default program has
     # none; without it, left turners clearing the junction collide with the next green).
-    all_red_s: float = 2.0
+    all_red_s: NonNegative = 2.0
 
     def __post_init__(self) -> None:
-        for name in ("min_green_s", "max_gap_s", "passing_time_s"):
-            if getattr(self, name) <= 0:
-                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
-        for name in ("detector_gap_s", "all_red_s"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.max_green_s < self.min_green_s:
             raise ValueError(f"max_green_s ({self.max_green_s}) must be >= min_green_s "
                              f"({self.min_green_s})")

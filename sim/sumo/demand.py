@@ -13,6 +13,7 @@ controllers must learn that a vehicle is an EV from the radio, not from its id.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Annotated
 from xml.sax.saxutils import quoteattr
 
 import msgspec
@@ -20,6 +21,7 @@ import numpy as np
 
 from comms.junction_map import JunctionMap, Movement
 from comms.kinematics import VehicleLimits
+from comms.quantities import Fraction, NonNegative, Positive
 from sim.profiles import VolumeProfile
 
 CAR_TYPE_ID = "car"
@@ -30,55 +32,40 @@ _IPF_ITERATIONS = 200  # plenty: a 4x3 table converges to 1e-12 in a few dozen
 _MIN_STEP_S = 0.001  # s, SUMO's smallest step; depart times are written with 1 ms precision
 
 
+ActionStep = Annotated[float, msgspec.Meta(ge=0.0, le=10.0)]  # s; 0: every step
+
+
 class VehicleTypeConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """Parameters of one autonomous vehicle type (SUMO Krauss car following)."""
 
-    length_m: float = 5.0  # m, a typical passenger car (SUMO's default)
-    min_gap_m: float = 2.5  # m, standstill gap to the leader (SUMO's default)
-    accel_mps2: float = 2.6  # m/s^2, comfortable acceleration (SUMO's passenger default)
-    decel_mps2: float = 4.5  # m/s^2, comfortable braking (SUMO's passenger default)
+    length_m: Positive = 5.0  # m, a typical passenger car (SUMO's default)
+    min_gap_m: NonNegative = 2.5  # m, standstill gap to the leader (SUMO's default)
+    accel_mps2: Positive = 2.6  # m/s^2, comfortable acceleration (SUMO's passenger default)
+    decel_mps2: Positive = 4.5  # m/s^2, comfortable braking (SUMO's passenger default)
     emergency_decel_mps2: float = 9.0  # m/s^2, physical braking limit (SUMO's default)
-    max_speed_mps: float = 16.67  # m/s, 60 km/h: above the 50 km/h limit, so the limit binds
-    speed_factor: float = 1.0  # multiplier on the lane limit; 1 = drive exactly at the limit
-    tau_s: float = 1.0  # s, desired time headway (SUMO's default)
-    sigma: float = 0.0  # driver imperfection: none for an autonomous vehicle
+    max_speed_mps: Positive = 16.67  # m/s, 60 km/h: above the 50 km/h limit, so the limit binds
+    speed_factor: Positive = 1.0  # multiplier on the lane limit; 1 = drive exactly at the limit
+    tau_s: Positive = 1.0  # s, desired time headway (SUMO's default)
+    sigma: Fraction = 0.0  # driver imperfection: none for an autonomous vehicle
     # Spread of the vehicles' speed factors (SUMO speedDev): 0, every vehicle of the type
     # drives the same speed; SUMO draws each vehicle's factor from its seeded generator.
-    speed_dev: float = 0.0
+    speed_dev: Fraction = 0.0
     # How often a driver decides (SUMO actionStepLength; a reaction time): 0 = every
     # simulation step, as an automated vehicle does. A multiple of the step when set.
-    action_step_s: float = 0.0
-    pcu: float = 1.0  # passenger-car units of one vehicle
+    action_step_s: ActionStep = 0.0
+    pcu: Positive = 1.0  # passenger-car units of one vehicle
 
     def __post_init__(self) -> None:
-        for name in ("length_m", "accel_mps2", "decel_mps2", "max_speed_mps"):
-            _require_positive(name, getattr(self, name))
-        for name in ("speed_factor", "tau_s", "pcu"):
-            _require_positive(name, getattr(self, name))
-        if not self.min_gap_m >= 0:
-            raise ValueError(f"min_gap_m must be >= 0, got {self.min_gap_m}")
         if not self.emergency_decel_mps2 >= self.decel_mps2:
             raise ValueError(
                 f"emergency_decel_mps2 must be >= decel_mps2 ({self.decel_mps2}), "
                 f"got {self.emergency_decel_mps2}"
             )
-        if not 0 <= self.sigma <= 1:
-            raise ValueError(f"sigma must be in [0, 1], got {self.sigma}")
-        if not 0 <= self.speed_dev <= 1:
-            raise ValueError(f"speed_dev must be in [0, 1], got {self.speed_dev}")
-        if not 0 <= self.action_step_s <= 10:
-            raise ValueError(f"action_step_s must be in [0, 10], got {self.action_step_s}")
-
 
     def limits(self) -> VehicleLimits:
         """The type's acceleration, braking and top speed, as SUMO drives it."""
         return VehicleLimits(accel_mps2=self.accel_mps2, decel_mps2=self.decel_mps2,
                              max_speed_mps=self.max_speed_mps)
-
-
-def _require_positive(name: str, value: float) -> None:
-    if not value > 0:
-        raise ValueError(f"{name} must be > 0, got {value}")
 
 
 def _default_ev() -> VehicleTypeConfig:
@@ -90,18 +77,14 @@ def _default_ev() -> VehicleTypeConfig:
 class DemandConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """Who arrives and where they go."""
 
-    ev_share: float = 0.01  # fraction of arrivals that are EVs: the paper's 1 %
-    turn_left: float = 0.2  # fraction turning left, before renormalising per lane
-    turn_straight: float = 0.6  # fraction going straight
-    turn_right: float = 0.2  # fraction turning right
+    ev_share: Fraction = 0.01  # fraction of arrivals that are EVs: the paper's 1 %
+    turn_left: Fraction = 0.2  # fraction turning left, before renormalising per lane
+    turn_straight: Fraction = 0.6  # fraction going straight
+    turn_right: Fraction = 0.2  # fraction turning right
     car: VehicleTypeConfig = msgspec.field(default_factory=VehicleTypeConfig)
     ev: VehicleTypeConfig = msgspec.field(default_factory=_default_ev)
 
     def __post_init__(self) -> None:
-        for name in ("ev_share", "turn_left", "turn_straight", "turn_right"):
-            value = getattr(self, name)
-            if not 0 <= value <= 1:
-                raise ValueError(f"{name} must be in [0, 1], got {value}")
         total = self.turn_left + self.turn_straight + self.turn_right
         if abs(total - 1.0) > 1e-9:
             raise ValueError(f"turn_left + turn_straight + turn_right must be 1, got {total!r}")

@@ -22,11 +22,13 @@ import re
 import subprocess
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Annotated
 
 import msgspec
 import sumolib
 
 from comms.junction_map import Approach, JunctionMap, Movement
+from comms.quantities import Positive
 from logs.records import LaneShape
 
 NET_FILE_NAME = "intersection.net.xml"
@@ -41,6 +43,9 @@ _RIGHT = {"N": "W", "E": "N", "S": "E", "W": "S"}
 ACCEPTED_JUNCTION_TYPES: tuple[str, ...] = ("traffic_light", "priority")
 # The vehicle class whose lanes and connections make up the map; EVs use the same lanes.
 MAP_VCLASS = "passenger"
+
+
+LaneCount = Annotated[int, msgspec.Meta(ge=1, le=4)]
 
 
 class ScenarioError(Exception):
@@ -58,18 +63,12 @@ def outbound_edge_id(leg: str) -> str:
 class IntersectionConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """Geometry of the generated four-legged junction."""
 
-    leg_length_m: float = 300.0  # m, centre to leg end: longer than the control zone
-    lanes_per_approach: int = 2  # lanes each way on every leg, as in the paper's figure
-    speed_limit_mps: float = 13.89  # m/s, 50 km/h urban limit
+    leg_length_m: Positive = 300.0  # m, centre to leg end: longer than the control zone
+    lanes_per_approach: LaneCount = 2  # lanes each way on every leg, as in the paper's figure
+    speed_limit_mps: Positive = 13.89  # m/s, 50 km/h urban limit
     junction_id: str = "C"  # id of the centre node and of its traffic light
 
     def __post_init__(self) -> None:
-        if not self.leg_length_m > 0:
-            raise ValueError(f"leg_length_m must be > 0, got {self.leg_length_m}")
-        if not 1 <= self.lanes_per_approach <= 4:
-            raise ValueError(f"lanes_per_approach must be 1..4, got {self.lanes_per_approach}")
-        if not self.speed_limit_mps > 0:
-            raise ValueError(f"speed_limit_mps must be > 0, got {self.speed_limit_mps}")
         if not re.fullmatch(r"[A-Za-z0-9]+", self.junction_id) or self.junction_id in LEGS:
             raise ValueError(
                 f"junction_id must be alphanumeric and not one of {', '.join(LEGS)}, "

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import pytest
 
 from agents.junction import JunctionKnowledge
@@ -122,5 +124,5 @@ def _fields(frame: Frame) -> dict[str, object]:
      ("ev_request_dist_m", -1.0), ("ev_clear_repeats", 0), ("min_glide_mps", 0.0)],
 )
 def test_config_validation_names_the_field(field: str, value: float) -> None:
-    with pytest.raises(ValueError, match=f"^{field} "):
-        VehicleAgentConfig(**{field: value})  # type: ignore[arg-type]
+    message = f.config_error(f"agents.{field}={value}")
+    assert re.match(rf"^agents\.{field} must be [<>]=? \S+, got {value}$", message), message

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import msgspec
 import numpy as np
 import pytest
@@ -16,6 +18,7 @@ from comms.channel import (
 )
 from comms.frames import FRAME_TYPES
 from comms.keyed_random import id_hash
+from tests import factories as f
 
 MS = 1_000_000
 
@@ -187,13 +190,13 @@ def test_loss_and_jitter_draws_are_independent() -> None:
     ],
 )
 def test_invalid_channel_config_names_the_field(kwargs: dict, field: str) -> None:
-    with pytest.raises(ValueError, match=f"^{field} "):
-        ChannelConfig(**kwargs)
+    (value,) = kwargs.values()
+    message = f.config_error(f"channel.{field}={value}")
+    assert re.match(rf"^channel\.{field} must be [<>]=? [0-9]+, got {value}$", message)
     # In a per-frame-type override the message names the frame type too.
-    with pytest.raises(ValueError, match=rf"^frames\.EvRequest\.{field} "):
-        ChannelConfig(frames={"EvRequest": FrameChannelConfig(**kwargs)})
-    # Loading from a config file goes through msgspec.convert: the same message.
-    with pytest.raises(msgspec.ValidationError, match=f"^{field} "):
+    message = f.config_error(f"channel.frames.EvRequest.{field}={value}")
+    assert message.startswith(f"channel.frames.EvRequest.{field} must be "), message
+    with pytest.raises(msgspec.ValidationError):  # the record's own type carries the check
         msgspec.convert(kwargs, ChannelConfig)
 
 
@@ -208,5 +211,5 @@ def test_unknown_frame_type_is_rejected_by_name() -> None:
 
 def test_invalid_override_in_a_config_file_names_its_frame_type() -> None:
     # `channel.frames.EvRequest.loss = 1.5` in a TOML file: the message must say which override.
-    with pytest.raises(msgspec.ValidationError, match=r"frames\.EvRequest\.loss "):
-        msgspec.convert({"frames": {"EvRequest": {"loss": 1.5}}}, ChannelConfig)
+    message = f.config_error("channel.frames.EvRequest.loss=1.5")
+    assert message == "channel.frames.EvRequest.loss must be <= 1, got 1.5"

@@ -97,5 +97,5 @@ def test_fixed_needs_a_traffic_light() -> None:
 @pytest.mark.parametrize(("field", "value"),
                          [("green_s", 0.0), ("yellow_s", -1.0), ("all_red_s", -0.5)])
 def test_plan_validation_names_the_field(field: str, value: float) -> None:
-    with pytest.raises(ValueError, match=f"^{field} "):
-        FixedTimeConfig(**{field: value})  # type: ignore[arg-type]
+    message = f.config_error(f"itc.fixed.{field}={value}")
+    assert message.startswith(f"itc.fixed.{field} must be ") and message.endswith(f"{value}")

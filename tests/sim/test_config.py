@@ -38,8 +38,9 @@ def test_fleet_changes_the_run_name() -> None:
 
 @pytest.mark.parametrize(("sets", "message"), [
     (["fleet=robots"], "fleet"),
-    (["fleet=human", "demand.car.action_step_s=-1"], "action_step_s must be in"),
-    (["demand.ev.speed_dev=2"], "speed_dev must be in"),
+    (["fleet=human", "demand.car.action_step_s=-1"],
+     r"^demand\.car\.action_step_s must be >= 0, got -1$"),
+    (["demand.ev.speed_dev=2"], r"^demand\.ev\.speed_dev must be <= 1, got 2$"),
 ])
 def test_bad_fleet_values_are_one_line_errors(sets: list[str], message: str) -> None:
     with pytest.raises(ConfigError, match=message) as info:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -13,8 +14,9 @@ import sumolib
 
 from comms.junction_map import JunctionMap
 from sim.profiles import Segment, VolumeProfile, get_profile
-from sim.sumo.demand import DemandConfig, DemandStats, VehicleTypeConfig, generate_demand
+from sim.sumo.demand import DemandConfig, DemandStats, generate_demand
 from sim.sumo.network import IntersectionConfig, build_intersection, read_junction_map
+from tests import factories as f
 
 STEP_S = 0.1
 
@@ -151,29 +153,27 @@ def test_sumo_loads_the_demand(net_path: Path, jmap: JunctionMap, tmp_path: Path
 @pytest.mark.parametrize(
     ("kwargs", "message"),
     [
-        ({"ev_share": 1.5}, "ev_share must be in \\[0, 1\\], got 1.5"),
-        ({"turn_left": -0.1, "turn_straight": 0.9}, "turn_left must be in \\[0, 1\\]"),
+        ({"ev_share": 1.5}, "^demand.ev_share must be <= 1, got 1.5$"),
+        ({"turn_left": -0.1, "turn_straight": 0.9}, "^demand.turn_left must be >= 0, got -0.1$"),
         ({"turn_left": 0.3}, "turn_left \\+ turn_straight \\+ turn_right must be 1"),
     ],
 )
 def test_demand_config_validation(kwargs: dict, message: str) -> None:
-    with pytest.raises(ValueError, match=message):
-        DemandConfig(**kwargs)
+    assert re.search(message, f.config_error(*(f"demand.{k}={v}" for k, v in kwargs.items())))
 
 
 @pytest.mark.parametrize(
     ("kwargs", "message"),
     [
-        ({"length_m": 0.0}, "length_m must be > 0, got 0.0"),
-        ({"min_gap_m": -1.0}, "min_gap_m must be >= 0, got -1.0"),
+        ({"length_m": 0.0}, "demand.car.length_m must be > 0, got 0.0"),
+        ({"min_gap_m": -1.0}, "demand.car.min_gap_m must be >= 0, got -1.0"),
         ({"emergency_decel_mps2": 3.0}, "emergency_decel_mps2 must be >= decel_mps2"),
-        ({"sigma": 2.0}, "sigma must be in \\[0, 1\\], got 2.0"),
-        ({"pcu": 0.0}, "pcu must be > 0, got 0.0"),
+        ({"sigma": 2.0}, "demand.car.sigma must be <= 1, got 2.0"),
+        ({"pcu": 0.0}, "demand.car.pcu must be > 0, got 0.0"),
     ],
 )
 def test_vehicle_type_validation(kwargs: dict, message: str) -> None:
-    with pytest.raises(ValueError, match=message):
-        VehicleTypeConfig(**kwargs)
+    assert message in f.config_error(*(f"demand.car.{k}={v}" for k, v in kwargs.items()))
 
 
 def test_defaults_and_unknown_fields() -> None:

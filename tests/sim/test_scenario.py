@@ -17,6 +17,7 @@ from sim.sumo.network import (
     build_intersection,
     read_junction_map,
 )
+from tests import factories as f
 
 
 @pytest.fixture(scope="module")
@@ -77,8 +78,8 @@ def test_movement_fields(jmap: JunctionMap) -> None:
 def test_foes_symmetric_and_not_self(jmap: JunctionMap) -> None:
     for m in jmap.movements:
         assert m.index not in m.foes
-        for f in m.foes:
-            assert m.index in jmap.movements[f].foes
+        for foe in m.foes:
+            assert m.index in jmap.movements[foe].foes
 
 
 def test_foes_match_sumo_request_data(jmap: JunctionMap, net_path: Path) -> None:
@@ -169,17 +170,16 @@ def test_netconvert_failure_reports_its_error(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("kwargs", "message"),
     [
-        ({"lanes_per_approach": 0}, "lanes_per_approach must be 1..4, got 0"),
-        ({"lanes_per_approach": 5}, "lanes_per_approach must be 1..4, got 5"),
-        ({"leg_length_m": -1.0}, "leg_length_m must be > 0, got -1.0"),
-        ({"speed_limit_mps": 0.0}, "speed_limit_mps must be > 0, got 0.0"),
-        ({"junction_id": "N"}, "junction_id must be alphanumeric"),
-        ({"junction_id": "a b"}, "junction_id must be alphanumeric"),
+        ({"lanes_per_approach": 0}, "scenario.lanes_per_approach must be >= 1, got 0"),
+        ({"lanes_per_approach": 5}, "scenario.lanes_per_approach must be <= 4, got 5"),
+        ({"leg_length_m": -1.0}, "scenario.leg_length_m must be > 0, got -1.0"),
+        ({"speed_limit_mps": 0.0}, "scenario.speed_limit_mps must be > 0, got 0.0"),
+        ({"junction_id": '"N"'}, "junction_id must be alphanumeric"),
+        ({"junction_id": '"a b"'}, "junction_id must be alphanumeric"),
     ],
 )
 def test_config_validation(kwargs: dict, message: str) -> None:
-    with pytest.raises(ValueError, match=message):
-        IntersectionConfig(**kwargs)
+    assert message in f.config_error(*(f"scenario.{k}={v}" for k, v in kwargs.items()))
 
 
 def test_config_defaults_and_unknown_fields() -> None:
