@@ -28,21 +28,21 @@ from foxglove.websocket import Capability
 
 from logs import records as r
 from logs.foxglove_scene import (
-    DEFAULT_FRAMES_SHARE,
-    TOPIC_FRAMES,
-    TOPIC_JUNCTION,
-    TOPIC_STATE,
-    TOPIC_TF,
-    TOPIC_VEHICLES,
     MissingMap,
     SceneConverter,
     SceneMessage,
     VehicleStatus,
     status_schema,
 )
+from logs.foxglove_topics import (
+    DEFAULT_FRAMES_SHARE,
+    TOPIC_FRAMES,
+    TOPIC_JUNCTION,
+    TOPIC_STATE,
+    TOPIC_TF,
+    TOPIC_VEHICLES,
+)
 from logs.reader import LogError, RunLog, iter_records
-
-SCENE_TOPICS = (TOPIC_TF, TOPIC_JUNCTION, TOPIC_VEHICLES, TOPIC_FRAMES, TOPIC_STATE)
 
 
 class SceneChannels:

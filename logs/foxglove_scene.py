@@ -48,18 +48,21 @@ from comms.units import NS_PER_S
 from comms.wire import Spawn
 from logs import foxglove_shapes as shapes
 from logs import records as r
+from logs.foxglove_topics import (
+    DEFAULT_ARROW_HOLD_S,
+    DEFAULT_FRAMES_SHARE,
+    JUNCTION_FRAME,
+    NETWORK_FRAME,
+    TOPIC_FRAMES,
+    TOPIC_JUNCTION,
+    TOPIC_STATE,
+    TOPIC_TF,
+    TOPIC_VEHICLES,
+)
 from logs.reader import LogError
 from logs.reservation_book import Grant, ReservationBook
 from logs.stations import XY, Stations, truth_positions
 
-TOPIC_TF = "/tf"
-TOPIC_JUNCTION = "/scene/junction"
-TOPIC_VEHICLES = "/scene/vehicles"
-TOPIC_FRAMES = "/scene/frames"
-TOPIC_STATE = "/vehicles/state"
-
-DEFAULT_FRAMES_SHARE = 0.05
-DEFAULT_ARROW_HOLD_S = 1.0
 DEFAULT_LENGTH_M = 5.0  # a vehicle whose departure the converter did not see
 
 
@@ -184,8 +187,8 @@ class SceneConverter:
         jmap = self._jmap
         zone = self.setup.zone_radius_m if self.setup is not None else None
         tf = FrameTransform(
-            timestamp=shapes.timestamp(t_ns), parent_frame_id=shapes.NETWORK_FRAME,
-            child_frame_id=shapes.JUNCTION_FRAME,
+            timestamp=shapes.timestamp(t_ns), parent_frame_id=NETWORK_FRAME,
+            child_frame_id=JUNCTION_FRAME,
             translation=Vector3(x=jmap.center_x_m, y=jmap.center_y_m, z=0.0),
             rotation=Quaternion(x=0.0, y=0.0, z=0.0, w=1.0))
         scene = SceneUpdate(entities=shapes.junction_entities(jmap, self._lanes, zone, t_ns))

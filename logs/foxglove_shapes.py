@@ -31,10 +31,8 @@ from foxglove.messages import (
 
 from comms.junction_map import JunctionMap
 from comms.keyed_random import id_hash
+from logs.foxglove_topics import NETWORK_FRAME
 from logs.records import LaneShape
-
-NETWORK_FRAME = "network"  # SUMO's network coordinates, m
-JUNCTION_FRAME = "junction"  # the same axes, its origin at the junction's centre
 
 VEHICLE_WIDTH_M = 1.8  # not recorded; a passenger car's
 VEHICLE_HEIGHT_M = 1.5

@@ -1,4 +1,5 @@
-"""The `vtl` command line: `vtl run`, `vtl replay metrics`, `vtl sweep`, `vtl report`."""
+"""The `vtl` command line: `vtl run`, `vtl replay metrics|evs|foxglove|plot`, `vtl sweep`,
+`vtl report`."""
 
 from __future__ import annotations
 
@@ -9,11 +10,13 @@ import logging
 import os
 import select
 import sys
+import textwrap
 from pathlib import Path
 
 from comms.transport import HostFailure
 from logs.ev_trips import PLACES, EvTrip
-from logs.reader import LogError
+from logs.foxglove_topics import DEFAULT_FRAMES_SHARE, TOPICS
+from logs.reader import LogError, RunLog
 from sim.config import ConfigError, resolve_config
 from sim.controllers import controller_names
 from sim.profiles import PROFILES
@@ -206,6 +209,50 @@ def _add_replay_parser(sub: argparse._SubParsersAction) -> None:
                                     "junction, elsewhere).")
     e.add_argument("file", type=Path, metavar="FILE.mcap")
     e.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    f = rsub.add_parser(
+        "foxglove", help="write a Foxglove scene (MCAP) of the run",
+        description="Write the run as a scene that Foxglove opens and draws: the junction "
+                    "(lanes, internal paths, stop lines, the control zone, the road-side "
+                    "unit), every vehicle per step as a box coloured by EV (red), platoon "
+                    "(the reservation it holds) or none (grey), a share of the frames as "
+                    "arrows from sender to receiver (delivered green, dropped pink), and "
+                    "each vehicle's speed, distance to the stop line and slot on "
+                    "/vehicles/state for the Plot panel. Log times are the sim time. Open "
+                    "it in Foxglove with docs/foxglove-layout.json (docs/replay.md).",
+        epilog=FOXGLOVE_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    f.add_argument("file", type=Path, metavar="FILE.mcap", help="a run's log (run.mcap)")
+    f.add_argument("-o", "--out", type=Path, metavar="SCENE.mcap",
+                   help="the scene file (default: scene.mcap beside the log)")
+    f.add_argument("--frames-share", type=_share, default=DEFAULT_FRAMES_SHARE, metavar="P",
+                   help="share of the frames drawn as arrows, all copies of each, chosen by a "
+                        f"hash of (sender, seq) (default {DEFAULT_FRAMES_SHARE}; 0: none, 1: "
+                        "all, a big file)")
+    pl = rsub.add_parser(
+        "plot", help="draw the run's time-space diagrams, delivery ratio and latency (PNG)",
+        description="Draw, from the MCAP log alone: a time-space diagram per approach "
+                    "(each vehicle's distance to the stop line against time, EVs in red, "
+                    "the slots the controller granted at the stop line, fail-safe stops, "
+                    "the light's states along the stop line), the packet delivery ratio "
+                    "against the sender-receiver distance at send time per frame type, and "
+                    "the latency distribution of delivered copies per frame type.")
+    pl.add_argument("file", type=Path, metavar="FILE.mcap", help="a run's log (run.mcap)")
+    pl.add_argument("-o", "--out", type=Path, metavar="DIR",
+                    help="directory of the PNG files (default: plots/ beside the log)")
+
+
+FOXGLOVE_EPILOG = "topics of the scene:\n" + "\n".join(
+    textwrap.fill(what, width=88, initial_indent=f"  {topic:17}", subsequent_indent=" " * 19)
+    for topic, what in TOPICS.items())
+
+
+def _share(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number from 0 to 1, got {text!r}") from None
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"must be from 0 to 1, got {value:g}")
+    return value
 
 
 def _add_config_parser(sub: argparse._SubParsersAction) -> None:
@@ -373,6 +420,10 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     from logs.ev_trips import trip_dict
     from logs.replay import ev_trips_from_log, metrics_from_log
 
+    if args.replay_command == "foxglove":
+        return _cmd_replay_foxglove(args)
+    if args.replay_command == "plot":
+        return _cmd_replay_plot(args)
     if args.replay_command == "evs":
         trips, log = ev_trips_from_log(args.file)
         text = (json.dumps([trip_dict(t) for t in trips], indent=2) if args.json
@@ -380,13 +431,49 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     else:
         summary, log = metrics_from_log(args.file)
         text = json.dumps(summary, indent=2) if args.json else summary_table(summary)
+    _warn_if_partial(args.file, log)
+    print(text)
+    return 0
+
+
+def _warn_if_partial(path: Path, log: RunLog) -> None:
     if log.truncated:
-        print(f"warning: {args.file} is cut off (its writer died); the figures cover what is "
+        print(f"warning: {path} is cut off (its writer died); the figures cover what is "
               "there", file=sys.stderr)
     elif not log.ended:
-        print(f"warning: the run in {args.file} did not end (it was interrupted or aborted, "
+        print(f"warning: the run in {path} did not end (it was interrupted or aborted, "
               "or its process died); the figures cover what is there", file=sys.stderr)
-    print(text)
+
+
+def _cmd_replay_foxglove(args: argparse.Namespace) -> int:
+    from logs.foxglove_output import write_scene
+
+    out = args.out if args.out is not None else args.file.parent / "scene.mcap"
+    if out.is_dir():
+        raise OutDirError(f"-o {out} is a directory: give the scene's file name, e.g. "
+                          f"{out / 'scene.mcap'}")
+    writable_dir(out.parent)
+    scene = write_scene(args.file, out, args.frames_share)
+    _warn_if_partial(args.file, scene.log)
+    print(f"wrote {scene.path} ({scene.size_bytes / 1e6:.1f} MB, {scene.steps} steps, "
+          f"{scene.messages} messages, in {scene.wall_s:.1f} s); open it in Foxglove with "
+          "docs/foxglove-layout.json")
+    return 0
+
+
+def _cmd_replay_plot(args: argparse.Namespace) -> int:
+    from logs.figures import plot_log
+
+    out = args.out if args.out is not None else args.file.parent / "plots"
+    if args.file.is_file():  # a missing log is the reader's one-line error, not a new dir
+        writable_dir(out)
+    plots = plot_log(args.file, out)
+    _warn_if_partial(args.file, plots.log)
+    if plots.unplaced_copies:
+        print(f"note: {plots.unplaced_copies} frame copies had no known distance (their "
+              "send step is not in the log): they are in no distance bin", file=sys.stderr)
+    print(f"wrote {len(plots.files)} figures to {out}/ in {plots.wall_s:.1f} s: "
+          + ", ".join(p.name for p in plots.files))
     return 0
 
 
