@@ -11,18 +11,34 @@ process or in many.
 
 from __future__ import annotations
 
+import base64
 import logging
 from collections import defaultdict
 from collections.abc import Callable, Iterable
 
+import msgspec
+
 from comms.agent import Agent, StepInput
 from comms.frames import Frame
-from comms.wire import AgentLog, AnyCommand, Done, Listening, Spawn, Tick, pack_frames
+from comms.wire import (
+    AgentLog,
+    AnyCommand,
+    Delivery,
+    Done,
+    Listening,
+    Spawn,
+    Tick,
+    decode_frame,
+    pack_frames,
+)
 from comms.zenoh_transport import HostClock
 
 log = logging.getLogger(__name__)
 
 AgentFactory = Callable[[Spawn, int], Agent]  # (spawn, step k of departure) -> agent
+# A road-side unit's agent, made at the start (False) or anew after a restart (True).
+FixedFactory = Callable[[bool], Agent]
+CORRUPT_FRAME = "corrupt_frame"  # Done.rejected: a delivered copy whose bytes do not decode
 
 
 class AgentHost:
@@ -31,10 +47,13 @@ class AgentHost:
         name: str,
         make_agent: AgentFactory | None = None,
         fixed_agents: Iterable[Agent] = (),
+        remake: dict[str, FixedFactory] | None = None,
     ) -> None:
+        """remake: how to build a road-side unit's agent anew when it restarts."""
         self.name = name
         self._make_agent = make_agent
         self._agents: dict[str, Agent] = {a.agent_id: a for a in fixed_agents}
+        self._remake = remake or {}
         self._listens: dict[str, tuple[str, ...]] = {}  # what the air was last told
 
     @property
@@ -50,19 +69,23 @@ class AgentHost:
                 raise RuntimeError(f"host {self.name} hosts no vehicles but got {spawn.vehicle_id}")
             agent = self._make_agent(spawn, tick.k)
             self._agents[agent.agent_id] = agent
-        inbox: dict[str, list[Frame]] = defaultdict(list)
-        for delivery in tick.deliveries:
-            for receiver in delivery.to:
-                inbox[receiver].append(delivery.frame)
+        for agent_id in tick.restart:
+            if agent_id in self._remake:  # its state is lost: a new agent
+                self._agents[agent_id] = self._remake[agent_id](True)
+                self._listens.pop(agent_id, None)
+        inbox, rejected = _inboxes(tick.deliveries)
         states = {s.vehicle_id: s for s in tick.states}
         frames: list[Frame] = []
         commands: list[AnyCommand] = []
         logs: list[AgentLog] = []
+        paused = set(tick.paused)
+        offsets = tick.clock_offsets_ns
         for agent_id in sorted(self._agents):
+            if agent_id in paused:
+                continue
             agent = self._agents[agent_id]
-            out = agent.step(
-                StepInput(tick.k, tick.t_ns, states.get(agent_id), tuple(inbox.get(agent_id, ())))
-            )
+            out = agent.step(StepInput(tick.k, tick.t_ns + offsets.get(agent_id, 0),
+                                       states.get(agent_id), tuple(inbox.get(agent_id, ()))))
             frames.extend(out.frames)
             commands.extend(out.commands)
             logs.extend(out.logs)
@@ -73,6 +96,7 @@ class AgentHost:
             commands=tuple(commands),
             listening=self._listen_changes(),
             logs=tuple(logs),
+            rejected=rejected,
         )
 
     def _listen_changes(self) -> tuple[Listening, ...]:
@@ -93,3 +117,23 @@ class AgentHost:
             clock.answer(self.handle(tick))
             steps += 1
         return steps
+
+
+def _inboxes(deliveries: Iterable[Delivery]) -> tuple[dict[str, list[Frame]], dict[str, int]]:
+    """Each agent's frames, in delivery order; a damaged copy is decoded as a receiver's
+    radio would, and what does not decode is counted, never handed over."""
+    inbox: dict[str, list[Frame]] = defaultdict(list)
+    rejected: dict[str, int] = {}
+    for delivery in deliveries:
+        frame = delivery.frame
+        if delivery.damaged:
+            try:
+                frame = decode_frame(base64.b64decode(delivery.damaged))
+            except (msgspec.DecodeError, ValueError):
+                rejected[CORRUPT_FRAME] = rejected.get(CORRUPT_FRAME, 0) + len(delivery.to)
+                continue
+        if frame is None:
+            continue
+        for receiver in delivery.to:
+            inbox[receiver].append(frame)
+    return inbox, rejected

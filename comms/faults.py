@@ -55,7 +55,8 @@ NO_COPY = -1  # dup_arrival_ns of a copy that is not duplicated
 @dataclass
 class CopyBatch:
     """Copies of one frame type decided in one step, as columns; the engine edits the
-    outcome columns (`reason`, `arrival_ns`, `dup_arrival_ns`, `corrupt`) in place."""
+    outcome columns (`reason`, `arrival_ns`, `dup_arrival_ns`, `damage`: the code of the
+    fault that corrupted a copy, 0 for none) in place."""
 
     frame_type: str
     send_t_ns: I64  # true send times
@@ -71,14 +72,14 @@ class CopyBatch:
     reason: npt.NDArray[np.int8]  # 0: delivered, else a drop code
     arrival_ns: I64
     dup_arrival_ns: I64 = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
-    corrupt: Mask = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    damage: I64 = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
     def __post_init__(self) -> None:
         n = len(self.reason)
         if len(self.dup_arrival_ns) != n:
             self.dup_arrival_ns = np.full(n, NO_COPY, dtype=np.int64)
-        if len(self.corrupt) != n:
-            self.corrupt = np.zeros(n, dtype=bool)
+        if len(self.damage) != n:
+            self.damage = np.zeros(n, dtype=np.int64)
 
     @property
     def distance_m(self) -> F64:
@@ -385,7 +386,7 @@ class FaultEngine:
             held = idx[self._draw(i, 1, b, hit) < fault.probability]
             b.arrival_ns[held] += round(fault.delay_ms * NS_PER_MS)
         elif isinstance(fault, Corrupt):
-            b.corrupt[idx[self._draw(i, 1, b, hit) < fault.probability]] = True
+            b.damage[idx[self._draw(i, 1, b, hit) < fault.probability]] = code
 
     def _busy(self, fault: ChannelLoad, i: int, rx_xy: F64) -> F64:
         """Channel busy ratio at each receiver: airtime of its neighbours' frames in the

@@ -33,9 +33,10 @@ import numpy as np
 import numpy.typing as npt
 
 from comms.channel import DELIVERED, DROP_REASONS, ChannelModel
+from comms.faults import NO_COPY, CopyBatch, FaultEngine
 from comms.frames import Frame, frame_type_name
 from comms.keyed_random import id_hash
-from comms.wire import Delivery
+from comms.wire import Delivery, damage, encode
 
 TOPIC_SEP = ":"  # "Beacon:ev": a frame type, narrowed to one station type of sender
 RECEIVER_LEFT = "receiver_left"  # the receiver's vehicle arrived before the frame did
@@ -44,6 +45,8 @@ REASONS: tuple[str, ...] = (*DROP_REASONS, RECEIVER_LEFT)
 _LEFT = REASONS.index(RECEIVER_LEFT)
 
 IntArray = npt.NDArray[np.int64]
+FloatArray = npt.NDArray[np.float64]
+_NONE = np.zeros(0, dtype=np.float64)
 
 
 @dataclass
@@ -54,6 +57,7 @@ class _Listener:
     serial: int  # index of agent_id in Medium._ids
     listens: frozenset[str]
     fixed_xy: tuple[float, float] | None
+    station: str  # car, ev or rsu: what faults may target
 
 
 @dataclass(frozen=True)
@@ -61,13 +65,17 @@ class Copies:
     """Copies of frames, one row each: `frames[frame_i[n]]` to `receiver[n]`.
 
     `value[n]` is the arrival time (ns) of a delivered copy, or the reason code (an
-    index into REASONS) of a dropped one.
+    index into the medium's reasons) of a dropped one. `send_t_ns[i]` is frame i's true
+    send time (what its header says may be off: a skewed clock); `distance_m[n]` how far
+    apart sender and receiver were when it was sent.
     """
 
     frames: list[Frame]
     frame_i: IntArray
     receiver: npt.NDArray[np.object_]  # agent ids
     value: IntArray
+    send_t_ns: IntArray
+    distance_m: FloatArray
 
     def __len__(self) -> int:
         return len(self.frame_i)
@@ -88,28 +96,30 @@ class CopyColumns:
     receiver: list[str]
     send_t_ns: IntArray
     value: IntArray
+    distance_m: FloatArray
 
 
 def copy_columns(chunks: list[Copies]) -> CopyColumns:
     """The columns of many chunks of copies, in order, expanded from per-frame values."""
-    types, senders, seqs, send_ts, receivers, values = [], [], [], [], [], []
+    types, senders, seqs, send_ts, receivers, values, distances = [], [], [], [], [], [], []
     for c in chunks:
         if not len(c):
             continue
         types.append(np.array([frame_type_name(f) for f in c.frames], dtype=object)[c.frame_i])
         senders.append(np.array([f.sender_id for f in c.frames], dtype=object)[c.frame_i])
         seqs.append(np.fromiter((f.seq for f in c.frames), np.int64, len(c.frames))[c.frame_i])
-        send_ts.append(
-            np.fromiter((f.send_t_ns for f in c.frames), np.int64, len(c.frames))[c.frame_i])
+        send_ts.append(c.send_t_ns[c.frame_i])
         receivers.append(c.receiver)
         values.append(c.value)
+        distances.append(c.distance_m)
     if not types:
         empty = np.zeros(0, dtype=np.int64)
-        return CopyColumns([], [], [], [], empty, empty)
+        return CopyColumns([], [], [], [], empty, empty, _NONE)
     return CopyColumns(
         frame_type=np.concatenate(types).tolist(), sender=np.concatenate(senders).tolist(),
         seq=np.concatenate(seqs).tolist(), receiver=np.concatenate(receivers).tolist(),
         send_t_ns=np.concatenate(send_ts), value=np.concatenate(values),
+        distance_m=np.concatenate(distances),
     )
 
 
@@ -119,6 +129,7 @@ class StepRadioLog:
 
     delivered_chunks: list[Copies] = field(default_factory=list)  # value: arrival time
     dropped_chunks: list[Copies] = field(default_factory=list)  # value: reason code
+    reasons: tuple[str, ...] = REASONS  # a reason code's name (the medium's, faults' too)
 
     @property
     def n_delivered(self) -> int:
@@ -136,24 +147,32 @@ class StepRadioLog:
     @property
     def dropped(self) -> list[tuple[Frame, str, str]]:
         """(frame, receiver, reason) per copy, one Python tuple each: for tests."""
-        return [(frame, rx, REASONS[code])
+        return [(frame, rx, self.reasons[code])
                 for c in self.dropped_chunks for frame, rx, code in c.rows()]
 
 
 @dataclass(frozen=True)
 class _InFlight:
-    """Copies decided in one step that fall due in one later step (receivers by serial)."""
+    """Copies decided in one step that fall due in one later step (receivers by serial);
+    `damage` is 0 for an intact copy, else the code of the fault that corrupted it."""
 
     frames: list[Frame]
+    send_t_ns: IntArray  # per frame
     frame_i: IntArray
     receiver: IntArray
     arrival_t_ns: IntArray
+    distance_m: FloatArray
+    damage: IntArray
 
 
 class Medium:
-    def __init__(self, model: ChannelModel, step_ns: int) -> None:
+    def __init__(self, model: ChannelModel, step_ns: int,
+                 faults: FaultEngine | None = None) -> None:
+        """faults: a fault profile's engine, built with base_reason = len(REASONS)."""
         self.model = model
         self.step_ns = step_ns
+        self.faults = faults if faults is not None and not faults.empty else None
+        self.reasons: tuple[str, ...] = (*REASONS, *(faults.names if faults else ()))
         self._listeners: dict[str, _Listener] = {}
         # Per frame type: its listeners by id, each with the station types it takes
         # (None: all of them).
@@ -169,14 +188,17 @@ class Medium:
         host: str,
         listens: tuple[str, ...] = (),
         fixed_xy: tuple[float, float] | None = None,
+        station: str = "",
     ) -> None:
         """On the air from now on, hosted by `host`; fixed_xy for a road-side unit (from
-        the scenario), None for a vehicle (its position comes with each step's truth)."""
+        the scenario), None for a vehicle (its position comes with each step's truth);
+        station: car, ev or rsu (default: rsu when fixed, else car)."""
         serial = self._serial_of.setdefault(agent_id, len(self._ids))
         if serial == len(self._ids):
             self._ids.append(agent_id)
+        station = station or ("rsu" if fixed_xy is not None else "car")
         self._listeners[agent_id] = _Listener(
-            agent_id, host, id_hash(agent_id), serial, frozenset(listens), fixed_xy
+            agent_id, host, id_hash(agent_id), serial, frozenset(listens), fixed_xy, station
         )
         self._by_type.clear()
 
@@ -215,21 +237,33 @@ class Medium:
         frames: list[Frame],
         positions: dict[str, tuple[float, float]],
         log: StepRadioLog,
+        send_t_ns: dict[str, int] | None = None,
     ) -> None:
         """Decide the fates of the frames sent in step k: positions are the vehicles' at
-        t_k (ground truth); every sender must be on the air."""
+        t_k (ground truth); every sender must be on the air. A frame was sent at t_k, or
+        at the time send_t_ns gives for its sender: never the time its header claims."""
+        log.reasons = self.reasons
         frames = sorted(frames, key=lambda f: (f.sender_id, f.seq))
-        by_type: dict[str, list[Frame]] = defaultdict(list)
-        for frame in frames:
-            by_type[frame_type_name(frame)].append(frame)
-        for frame_type, group in sorted(by_type.items()):
-            self._transmit_group(k, frame_type, group, positions, log)
+        t_k = k * self.step_ns
+        sent = np.fromiter(((send_t_ns or {}).get(f.sender_id, t_k) for f in frames),
+                           np.int64, len(frames))
+        if self.faults is not None:  # what loads the channel: every frame on the air
+            self.faults.observe(t_k, np.array([self._position(f.sender_id, positions)
+                                               for f in frames], dtype=np.float64
+                                              ).reshape(-1, 2))
+        by_type: dict[str, list[int]] = defaultdict(list)
+        for i, frame in enumerate(frames):
+            by_type[frame_type_name(frame)].append(i)
+        for frame_type, idx in sorted(by_type.items()):
+            self._transmit_group(k, frame_type, [frames[i] for i in idx], sent[idx],
+                                 positions, log)
 
     def _transmit_group(
         self,
         k: int,
         frame_type: str,
         frames: list[Frame],
+        send_t: IntArray,
         positions: dict[str, tuple[float, float]],
         log: StepRadioLog,
     ) -> None:
@@ -246,37 +280,70 @@ class Medium:
         # Per-frame and per-listener columns, expanded to the pairs by indexing.
         sender_hash = np.fromiter((id_hash(f.sender_id) for f in frames), np.uint64, len(frames))
         seq = np.fromiter((f.seq for f in frames), np.uint64, len(frames))
-        send_t = np.fromiter((f.send_t_ns for f in frames), np.int64, len(frames))
         tx_xy = np.array([self._position(f.sender_id, positions) for f in frames],
                          dtype=np.float64)
         rx_hash = np.fromiter((lst.hash for lst, _ in listeners), np.uint64, len(listeners))
         rx_xy = np.array([xy for _, xy in listeners], dtype=np.float64)
+        pair_tx, pair_rx = tx_xy[frame_i], rx_xy[listener_i]
         fates = self.model.fates(
             frame_type,
             sender_hash=sender_hash[frame_i],
             seq=seq[frame_i],
             send_t_ns=send_t[frame_i],
-            tx_xy=tx_xy[frame_i],
+            tx_xy=pair_tx,
             receiver_hash=rx_hash[listener_i],
-            rx_xy=rx_xy[listener_i],
+            rx_xy=pair_rx,
         )
+        reason, arrival = fates.reason, fates.arrival_t_ns
+        distance = np.hypot(pair_rx[:, 0] - pair_tx[:, 0], pair_rx[:, 1] - pair_tx[:, 1])
+        ids = np.array([lst.agent_id for lst, _ in listeners], dtype=object)
+        damage = np.zeros(len(reason), dtype=np.int64)
+        dup = None
+        if self.faults is not None:
+            batch = CopyBatch(
+                frame_type=frame_type, send_t_ns=send_t[frame_i],
+                sender=np.array([f.sender_id for f in frames], dtype=object)[frame_i],
+                sender_station=np.array([self._station(f.sender_id) for f in frames],
+                                        dtype=object)[frame_i],
+                receiver=ids[listener_i],
+                receiver_station=np.array([lst.station for lst, _ in listeners],
+                                          dtype=object)[listener_i],
+                sender_hash=sender_hash[frame_i], seq=seq[frame_i],
+                receiver_hash=rx_hash[listener_i], tx_xy=pair_tx, rx_xy=pair_rx,
+                reason=reason, arrival_ns=arrival)
+            self.faults.apply(batch)
+            reason, arrival = batch.reason, batch.arrival_ns
+            damage, dup = batch.damage, batch.dup_arrival_ns
         frame_i = frame_i.astype(np.int64)
-        ok = fates.reason == DELIVERED
+        ok = reason == DELIVERED
         if not ok.all():
             lost = ~ok
-            ids = np.array([lst.agent_id for lst, _ in listeners], dtype=object)
             log.dropped_chunks.append(Copies(frames, frame_i[lost], ids[listener_i[lost]],
-                                             fates.reason[lost].astype(np.int64)))
+                                             reason[lost].astype(np.int64), send_t,
+                                             distance[lost]))
         if not ok.any():
             return
         serials = np.fromiter((lst.serial for lst, _ in listeners), np.int64, len(listeners))
-        arrival = fates.arrival_t_ns[ok]
-        frame_i, receiver = frame_i[ok], serials[listener_i[ok]]
-        due_step = np.maximum(k + 1, -(-arrival // self.step_ns))  # ceil without floats
+        receiver = serials[listener_i]
+        keep = ok
+        rows_f, rows_rx, rows_at = frame_i[keep], receiver[keep], arrival[keep]
+        rows_d, rows_damage = distance[keep], damage[keep]
+        if dup is not None and (twice := keep & (dup != NO_COPY)).any():
+            rows_f = np.concatenate([rows_f, frame_i[twice]])
+            rows_rx = np.concatenate([rows_rx, receiver[twice]])
+            rows_at = np.concatenate([rows_at, dup[twice]])
+            rows_d = np.concatenate([rows_d, distance[twice]])
+            rows_damage = np.concatenate([rows_damage, damage[twice]])
+        due_step = np.maximum(k + 1, -(-rows_at // self.step_ns))  # ceil without floats
         for step in np.unique(due_step).tolist():
             rows = due_step == step
-            self._pending[step].append(
-                _InFlight(frames, frame_i[rows], receiver[rows], arrival[rows]))
+            self._pending[step].append(_InFlight(
+                frames, send_t, rows_f[rows], rows_rx[rows], rows_at[rows], rows_d[rows],
+                rows_damage[rows]))
+
+    def _station(self, agent_id: str) -> str:
+        member = self._listeners.get(agent_id)
+        return member.station if member is not None else "car"
 
     def _position(self, sender_id: str, positions: dict[str, tuple[float, float]],
                   ) -> tuple[float, float]:
@@ -292,18 +359,26 @@ class Medium:
 
     # -- delivery ---------------------------------------------------------------
     def due(self, k: int, log: StepRadioLog) -> dict[str, list[Delivery]]:
-        """The deliveries of step k per host, each list sorted by (arrival, sender, seq)."""
+        """The deliveries of step k per host, each list sorted by (arrival, sender, seq).
+
+        A copy a fault corrupted is handed over as damaged bytes, which the receiver's
+        host cannot decode: it is recorded as dropped, by that fault."""
+        log.reasons = self.reasons
         batches = self._pending.pop(k, [])
         if not batches:
             return {}
         frames: list[Frame] = []
-        frame_parts = []
+        frame_parts, send_parts = [], []
         for b in batches:
             frame_parts.append(b.frame_i + len(frames))
             frames.extend(b.frames)
+            send_parts.append(b.send_t_ns)
+        send_t = np.concatenate(send_parts)
         frame_i = np.concatenate(frame_parts)
         serial = np.concatenate([b.receiver for b in batches])
         arrival = np.concatenate([b.arrival_t_ns for b in batches])
+        distance = np.concatenate([b.distance_m for b in batches])
+        damage = np.concatenate([b.damage for b in batches])
         # Sort keys as ranks: frames by (sender, seq), receivers by id.
         by_sender = sorted(range(len(frames)), key=lambda i: (frames[i].sender_id, frames[i].seq))
         frame_rank = np.empty(len(frames), dtype=np.int64)
@@ -314,6 +389,7 @@ class Medium:
         name_rank[sorted(range(len(names)), key=names.__getitem__)] = np.arange(len(names))
         order = np.lexsort((name_rank[pos], frame_rank[frame_i], arrival))
         frame_i, arrival, pos = frame_i[order], arrival[order], pos[order]
+        distance, damage = distance[order], damage[order]
         # Receivers that left since the frame was sent.
         hosts = sorted({lst.host for n in names if (lst := self._listeners.get(n)) is not None})
         host_of = np.array([hosts.index(lst.host) if (lst := self._listeners.get(n)) else -1
@@ -322,13 +398,19 @@ class Medium:
         left = host_of < 0
         if left.any():
             log.dropped_chunks.append(Copies(frames, frame_i[left], rx_names[left],
-                                             np.full(int(left.sum()), _LEFT, dtype=np.int64)))
-            here = ~left
-            frame_i, arrival, rx_names, host_of = (
-                frame_i[here], arrival[here], rx_names[here], host_of[here])
-        log.delivered_chunks.append(Copies(frames, frame_i, rx_names, arrival))
-        return {host: _deliveries(frames, frame_i[rows], arrival[rows], rx_names[rows])
-                for h, host in enumerate(hosts) if (rows := host_of == h).any()}
+                                             np.full(int(left.sum()), _LEFT, dtype=np.int64),
+                                             send_t, distance[left]))
+        damaged = ~left & (damage != 0)
+        if damaged.any():
+            log.dropped_chunks.append(Copies(frames, frame_i[damaged], rx_names[damaged],
+                                             damage[damaged], send_t, distance[damaged]))
+        whole = ~left & (damage == 0)
+        log.delivered_chunks.append(Copies(frames, frame_i[whole], rx_names[whole],
+                                           arrival[whole], send_t, distance[whole]))
+        here = ~left
+        return {host: _deliveries(frames, frame_i[rows], arrival[rows], rx_names[rows],
+                                  damage[rows] != 0)
+                for h, host in enumerate(hosts) if (rows := here & (host_of == h)).any()}
 
     @property
     def in_flight(self) -> int:
@@ -336,19 +418,26 @@ class Medium:
 
 
 def _deliveries(frames: list[Frame], frame_i: IntArray, arrival: IntArray,
-                receivers: npt.NDArray[np.object_]) -> list[Delivery]:
+                receivers: npt.NDArray[np.object_], damaged: npt.NDArray[np.bool_],
+                ) -> list[Delivery]:
     """One host's sorted copies as Deliveries: copies of one frame arriving at once travel
-    together."""
+    together (a damaged copy alone, as the bytes its receiver got)."""
     start = np.ones(len(frame_i), dtype=bool)
-    start[1:] = (frame_i[1:] != frame_i[:-1]) | (arrival[1:] != arrival[:-1])
+    start[1:] = ((frame_i[1:] != frame_i[:-1]) | (arrival[1:] != arrival[:-1])
+                 | damaged[1:] | damaged[:-1])
     starts = np.flatnonzero(start).tolist()
     ends = [*starts[1:], len(frame_i)]
     names = receivers.tolist()
     first_frame, first_arrival = frame_i[starts].tolist(), arrival[starts].tolist()
-    return [
-        Delivery(arrival_t_ns=a, to=tuple(names[s:e]), frame=frames[i])  # type: ignore[arg-type]
-        for s, e, i, a in zip(starts, ends, first_frame, first_arrival, strict=True)
-    ]
+    out = []
+    for s, e, i, a in zip(starts, ends, first_frame, first_arrival, strict=True):
+        if damaged[s]:
+            out.append(Delivery(arrival_t_ns=a, to=tuple(names[s:e]),
+                                damaged=damage(encode(frames[i]))))
+        else:
+            out.append(Delivery(arrival_t_ns=a, to=tuple(names[s:e]),
+                                frame=frames[i]))  # type: ignore[arg-type]
+    return out
 
 
 def _stations(listens: frozenset[str], frame_type: str) -> frozenset[str] | None:

@@ -9,6 +9,7 @@ k and their actuation commands. Frames inside are ordinary frame objects
 
 from __future__ import annotations
 
+import base64
 from typing import Any, Union
 
 import msgspec
@@ -19,7 +20,9 @@ from comms.kinematics import VehicleLimits
 # 2: Done.listening (listen sets that change during a run); 3: the SetLaneChangeMode command;
 # 4: no Done.joined or Done.left (who is on the air comes from the simulation and the
 # scenario; a host only says what its agents listen to, a new agent's first set included);
-# Spawn.limits (the vehicle's own acceleration, braking and top speed); SetDisplay
+# Spawn.limits (the vehicle's own acceleration, braking and top speed); SetDisplay;
+# the faults of nodes in Tick (paused, restart, clock_offsets_ns), damaged deliveries
+# (Delivery.damaged) and what a host's decoders refused (Done.rejected)
 PROTOCOL_VERSION = 4
 
 
@@ -53,11 +56,14 @@ class Spawn(msgspec.Struct, frozen=True, kw_only=True):
 
 
 class Delivery(msgspec.Struct, frozen=True, kw_only=True):
-    """A frame handed to some of the host's agents in this step."""
+    """A frame handed to some of the host's agents in this step: the frame, or, when a
+    fault corrupted the copy, the damaged bytes the receiver got (base64), which do not
+    decode: the host rejects and counts them."""
 
     arrival_t_ns: int  # arrival time decided by the channel (<= the tick's t_ns)
     to: tuple[str, ...]  # receiving agent ids
-    frame: AnyFrame
+    frame: AnyFrame | None = None
+    damaged: str = ""
 
 
 class Tick(msgspec.Struct, frozen=True, kw_only=True):
@@ -70,6 +76,12 @@ class Tick(msgspec.Struct, frozen=True, kw_only=True):
     removed: tuple[str, ...] = ()
     states: tuple[VehicleState, ...] = ()
     deliveries: tuple[Delivery, ...] = ()  # sorted by (arrival time, sender, seq)
+    # Faults of the nodes (comms.fault_profile): agents that do not run in this step (a
+    # road-side unit out), agents to build anew, their state lost (it restarted), and
+    # agents whose clocks are off by so much (ns; they see and stamp t_ns + offset).
+    paused: tuple[str, ...] = ()
+    restart: tuple[str, ...] = ()
+    clock_offsets_ns: dict[str, int] = {}
 
 
 class SetSpeed(msgspec.Struct, frozen=True, kw_only=True, tag=True):
@@ -143,6 +155,7 @@ class Done(msgspec.Struct, frozen=True, kw_only=True):
     commands: tuple[AnyCommand, ...] = ()
     listening: tuple[Listening, ...] = ()  # agents whose listen set changed in this step
     logs: tuple[AgentLog, ...] = ()
+    rejected: dict[str, int] = {}  # what the host's decoders refused (damaged frames)
 
 
 class Ready(msgspec.Struct, frozen=True, kw_only=True):
@@ -163,8 +176,21 @@ class RunInfo(msgspec.Struct, frozen=True, kw_only=True):
     hosts: dict[str, msgspec.Raw]
 
 
+def damage(data: bytes) -> str:
+    """A frame's bytes as a damaged copy carries them: one byte in the middle replaced by
+    0xFF, which is never valid in UTF-8 JSON, base64-encoded for the tick."""
+    mid = len(data) // 2
+    return base64.b64encode(data[:mid] + b"\xff" + data[mid + 1:]).decode("ascii")
+
+
+def decode_frame(data: bytes) -> AnyFrame:
+    """One frame's JSON; raises msgspec.DecodeError (or ValidationError) if malformed."""
+    return _frame_decoder.decode(data)
+
+
 _encoder = msgspec.json.Encoder()
 _frames_decoder = msgspec.json.Decoder(list[AnyFrame])
+_frame_decoder = msgspec.json.Decoder(AnyFrame)
 _tick_decoder = msgspec.json.Decoder(Tick)
 _done_decoder = msgspec.json.Decoder(Done)
 _ready_decoder = msgspec.json.Decoder(Ready)

@@ -1,4 +1,10 @@
-"""The ITC agent at the road-side unit: view in, controller decision, frames and light out."""
+"""The ITC agent at the road-side unit: view in, controller decision, frames and light out.
+
+An agent made anew after an outage that lost its state (`restarted`) does not know what
+the junction's light shows: before it shows its controller's first state it takes the
+junction through every link yellow, then all red (ItcConfig.restart_yellow_s and
+restart_all_red_s), as a signal controller does when it starts up.
+"""
 
 from __future__ import annotations
 
@@ -18,7 +24,8 @@ class ItcAgent:
     agent_id = ITC_ID
     listens: tuple[str, ...] = ("Beacon", "EvRequest", "EvClear")
 
-    def __init__(self, jmap: JunctionMap, controller: Controller, config: ItcConfig) -> None:
+    def __init__(self, jmap: JunctionMap, controller: Controller, config: ItcConfig,
+                 restarted: bool = False) -> None:
         self.jmap = jmap
         self.controller = controller
         self.radio = Radio(ITC_ID, "rsu")
@@ -26,12 +33,34 @@ class ItcAgent:
         self._xy = (jmap.center_x_m, jmap.center_y_m)
         self._heard: int | None = None
         self._shown_light: str | None = None
+        self._wanted: str | None = None  # the controller's newest light state
+        self._startup_ns = (s_to_ns(config.restart_yellow_s),
+                            s_to_ns(config.restart_yellow_s + config.restart_all_red_s))
+        self._startup_from: int | None = None if restarted else -1  # -1: no start-up
+
+    def _light(self, t_ns: int) -> str | None:
+        """What the light is to show: the controller's state, after the start-up of an
+        agent made anew (yellow everywhere, then all red)."""
+        wanted = self._wanted
+        if wanted is None or self._startup_from == -1:
+            return wanted
+        if self._startup_from is None:
+            self._startup_from = t_ns
+        elapsed = t_ns - self._startup_from
+        if elapsed < self._startup_ns[0]:
+            return "y" * len(wanted)
+        if elapsed < self._startup_ns[1]:
+            return "r" * len(wanted)
+        self._startup_from = -1
+        return wanted
 
     def step(self, step: StepInput) -> StepOutput:
         self.view.update(step.t_ns, step.inbox)
         decision = self.controller.step(self.view, self.radio, self._xy)
         out = StepOutput(frames=list(decision.frames))
-        light = decision.light_state
+        if decision.light_state is not None:
+            self._wanted = decision.light_state
+        light = self._light(step.t_ns)
         if light is not None and self.jmap.tls_id and light != self._shown_light:
             self._shown_light = light
             out.commands.append(SetLight(tls_id=self.jmap.tls_id, state=light))

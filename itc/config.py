@@ -53,6 +53,10 @@ class ItcConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     zone_radius_m: Positive = 200.0
     view_timeout_s: Positive = 1.0  # forget a vehicle not heard for this long (10 missed beacons)
     spat_interval_s: Positive = 1.0  # SignalState is broadcast this often and on every change
+    # An ITC made anew after a restart (its state lost) starts its light with every link
+    # yellow, then all red, as `fixed`'s change of phase: it does not know what was shown.
+    restart_yellow_s: Positive = 3.0
+    restart_all_red_s: NonNegative = 2.0
     fixed: FixedTimeConfig = FixedTimeConfig()
     etlsa: EtlsaConfig = EtlsaConfig()
 

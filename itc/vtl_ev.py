@@ -83,7 +83,11 @@ class VtlEvController:
         self._headway = [config.member_headway_s + spacing_m * (
             1.0 / self.table.cap_of(m.index) - 1.0 / self._cap)
             for m in jmap.movements]
-        self._revision = 0
+        # Revisions are unique and increasing per ITC: an instance numbers its grants from
+        # its start time in ms x 1000, so that one made anew after a restart (its state
+        # lost) still outnumbers every revision its predecessor sent.
+        self._revision: int | None = None
+        self._first_revision = 0
         self._last_sent: dict[str, tuple[int, int]] = {}  # platoon -> (revision, t_ns)
         self._evs: dict[str, _Ev] = {}
         self._acked: dict[str, int] = {}  # EV -> seq of the last EvRequest acknowledged
@@ -449,8 +453,16 @@ class VtlEvController:
     def _overlaps(self, slot: Slot, others: list[Slot]) -> bool:
         return any(self.table.shift_needed(slot, other) > 0 for other in others)
 
+    def _unknown_slots(self, tracks: dict[str, Track]) -> bool:
+        """Whether a vehicle reports holding a reservation this instance never granted
+        (its predecessor's, before a restart): its slot, and so what it blocks, is not
+        known, so nothing is granted until it has crossed or given the slot up."""
+        return any(0 <= tr.reservation_rev < self._first_revision for tr in tracks.values())
+
     def _plan(self, tracks: dict[str, Track], t_ns: int, frozen: frozenset[str],
               missed: set[str]) -> None:
+        if self._unknown_slots(tracks):
+            return
         ev_path = [p for p in self._ev_paths(tracks) if p.platoon_id not in frozen]
         ev_ids = {p.platoon_id for p in ev_path}
         others = [p for p in self.book.ordered(tracks)
@@ -516,6 +528,7 @@ class VtlEvController:
         current = self.table.current.get(platoon.platoon_id)
         if current is not None and not self._reachable_late(slot, self._tracks_now, self._t_now):
             return  # the members cannot wait that long: the slot they have stays
+        assert self._revision is not None
         self._revision += 1
         self.table.grant(platoon.platoon_id, replace(slot, revision=self._revision))
 
@@ -551,6 +564,8 @@ class VtlEvController:
     # -- the step -------------------------------------------------------------------
     def step(self, view: ItcView, radio: Radio, xy: tuple[float, float]) -> Decision:
         t = view.t_ns
+        if self._revision is None:
+            self._revision = self._first_revision = round(t / 1e6) * 1000
         decision = Decision()
         tracks = self._tracks(view)
         self._tracks_now, self._t_now = tracks, t

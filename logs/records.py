@@ -145,17 +145,33 @@ class Delivered(msgspec.Struct, frozen=True, kw_only=True):
     sender: list[str]
     seq: list[int]
     receiver: list[str]
-    latency_ns: list[int]  # arrival time decided by the channel minus send time
+    latency_ns: list[int]  # arrival time decided by the channel minus the true send time
+    # Sender to receiver when it was sent, m, to 0.1 m (empty in older logs).
+    distance_m: list[float] = msgspec.field(default_factory=list)
 
 
 class Dropped(msgspec.Struct, frozen=True, kw_only=True):
-    """Frame copies that did not reach a receiver, with the reason (columnar)."""
+    """Frame copies that did not reach a receiver, with the reason (columnar): the
+    channel's (out_of_range, loss), the medium's (receiver_left) or a fault's name."""
 
     frame_type: list[str]
     sender: list[str]
     seq: list[int]
     receiver: list[str]
     reason: list[str]
+    distance_m: list[float] = msgspec.field(default_factory=list)  # as in Delivered
+
+
+class FaultEvent(msgspec.Struct, frozen=True, kw_only=True):
+    name: str  # the fault's name (the reason its drops carry)
+    kind: str
+    event: str  # "start" or "end"
+
+
+class FaultEvents(msgspec.Struct, frozen=True, kw_only=True):
+    """Faults of the profile that started or ended in this step."""
+
+    events: list[FaultEvent]
 
 
 class Rejected(msgspec.Struct, frozen=True, kw_only=True):
@@ -203,6 +219,7 @@ TOPICS: dict[str, type[msgspec.Struct]] = {
     "/v2x/delivered": Delivered,
     "/v2x/dropped": Dropped,
     "/v2x/rejected": Rejected,
+    "/faults": FaultEvents,
     "/cmd": Commands,
     "/agents/log": AgentLogs,
     "/run/progress": Progress,

@@ -20,6 +20,7 @@ import msgspec
 
 from agents.vehicle import VehicleAgentConfig
 from comms.channel import ChannelConfig
+from comms.fault_profile import FAULT_KINDS, AnyFault, fault_names
 from comms.kinematics import VehicleLimits, fleet_limits
 from comms.quantities import NonNegative, NonNegativeInt, Positive
 from comms.units import s_to_ns
@@ -109,6 +110,10 @@ class RunConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     itc: ItcConfig = ItcConfig()
     network: NetworkConfig = NetworkConfig()
     sumo: SumoConfig = SumoConfig()
+    # A fault profile (docs/faults.md): `[[faults]]` tables here, and those of the TOML file
+    # `fault_profile` names (read when the config is resolved; its faults come first).
+    fault_profile: str = ""
+    faults: tuple[AnyFault, ...] = ()
 
     def __post_init__(self) -> None:
         if self.controller not in controller_names():
@@ -149,6 +154,7 @@ class RunConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
         if self.external_hosts and not self.listen:
             raise ValueError("external_hosts need an endpoint to join on: give listen "
                              "(--listen tcp/HOST:PORT)")
+        fault_names(self.faults)  # unique names
         if not self.network.net_file and self.itc.zone_radius_m >= self.scenario.leg_length_m:
             raise ValueError(
                 f"itc.zone_radius_m ({self.itc.zone_radius_m}) must be below "
@@ -181,8 +187,10 @@ class RunConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
         """A short digest of everything that can change the results (not the layout)."""
         data = self.to_dict()
         for where in ("layout", "vehicle_hosts", "host_timeout_s", "listen", "external_hosts",
-                      "external_timeout_s"):
+                      "external_timeout_s", "fault_profile"):  # the faults themselves count
             data.pop(where)
+        if not self.faults:
+            data.pop("faults")  # runs named before fault profiles keep their names
         if self.volume_profile() is get_profile(self.profile):  # unset, or the profile's own
             data.pop("volumes_pcu_per_lane_h")  # runs named before it was added keep their names
         if not self.end_s:
@@ -238,6 +246,9 @@ def _one_line(exc: msgspec.ValidationError, data: dict[str, Any] | None = None) 
     if unknown:
         key = f"{path}.{unknown['field']}" if path else unknown["field"]
         return f"unknown config key {key!r}"
+    if path.endswith(".kind") and match["msg"].startswith("Invalid value"):
+        return (f"{path}: {_value_at(data or {}, path)!r} is not a fault kind; choose from "
+                f"{', '.join(FAULT_KINDS)} (vtl config --faults lists them)")
     bound = _BOUND.match(match["msg"])
     if bound and path:  # a field's constraint (comms.quantities): name the key and the value
         limit = float(bound["bound"])
@@ -249,10 +260,15 @@ def _one_line(exc: msgspec.ValidationError, data: dict[str, Any] | None = None) 
 
 
 def _value_at(data: dict[str, Any], path: str) -> Any:
-    """The value the user gave at a dotted key (None when not found)."""
+    """The value the user gave at a dotted key, list items as `key[i]` (None when not
+    found)."""
     node: Any = data
     for part in path.split("."):
-        node = node.get(part) if isinstance(node, dict) else None
+        name, *indices = part.replace("]", "").split("[")
+        node = node.get(name) if isinstance(node, dict) else None
+        for index in indices:
+            ok = isinstance(node, list) and index.isdigit() and int(index) < len(node)
+            node = node[int(index)] if ok else None
     return node
 
 
@@ -325,7 +341,29 @@ def apply_fleet(data: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def load_fault_profile(data: dict[str, Any]) -> dict[str, Any]:
+    """A copy of `data` with the faults of the file `fault_profile` names before its own."""
+    path_text = data.get("fault_profile")
+    if not path_text or not isinstance(path_text, str):
+        return data
+    path = Path(path_text)
+    if not path.is_file():
+        raise ConfigError(f"fault profile not found: {path} (check fault_profile)")
+    try:
+        profile = tomllib.loads(path.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"fault profile {path} is not valid TOML: {exc}") from None
+    unknown = sorted(set(profile) - {"faults", "description"})
+    if unknown or not isinstance(profile.get("faults", []), list):
+        raise ConfigError(f"fault profile {path}: give its faults as [[faults]] tables "
+                          f"(found {', '.join(unknown) or 'faults that are not a list'})")
+    own = data.get("faults", [])
+    return {**data, "faults": [*profile.get("faults", []), *(own if isinstance(own, list)
+                                                             else [own])]}
+
+
 def build_config(data: dict[str, Any]) -> RunConfig:
+    data = load_fault_profile(data)
     try:
         return msgspec.convert(apply_fleet(data), RunConfig)
     except msgspec.ValidationError as exc:

@@ -81,11 +81,13 @@ class ControllerSpec:
         return ""
 
     def itc_agent(self, jmap: JunctionMap, config: ItcConfig, step_ns: int,
-                  fleet: VehicleLimits) -> Agent:
-        """The agent of the road-side unit."""
+                  fleet: VehicleLimits, restarted: bool = False) -> Agent:
+        """The agent of the road-side unit; `restarted`: made anew after an outage that
+        lost its state (it then knows neither the light shown nor the slots granted)."""
         if self.controller is None:
             return VirtualLightMonitor(jmap)
-        return ItcAgent(jmap, self.controller(jmap, config, step_ns, fleet), config)
+        return ItcAgent(jmap, self.controller(jmap, config, step_ns, fleet), config,
+                        restarted=restarted)
 
     def vehicle_factory(self, ctx: VehicleContext) -> VehicleFactory:
         """How a vehicle host makes the agent of each vehicle that departs."""

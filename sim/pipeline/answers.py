@@ -61,6 +61,7 @@ def collect_answers(dones: Mapping[str, wire.Done], roster: Roster,
         if accepted:
             out.commands[host] = accepted
         out.logs.extend(done.logs)
+        out.rejected.update(done.rejected)  # what its decoders refused (damaged frames)
     out.rejected = +out.rejected  # no zero counts
     return out
 

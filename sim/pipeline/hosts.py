@@ -21,6 +21,7 @@ import msgspec
 
 from agents.host import AgentHost
 from agents.vehicle import VehicleAgentConfig
+from comms.agent import Agent
 from comms.junction_map import JunctionMap
 from comms.keys import RunKeys
 from comms.kinematics import VehicleLimits
@@ -53,9 +54,14 @@ class HostSpec(msgspec.Struct, frozen=True, kw_only=True):
 def build_host(spec: HostSpec) -> AgentHost:
     controller = controller_spec(spec.controller)
     if spec.role == "itc":
-        assert spec.itc is not None and spec.fleet is not None, "the ITC's host needs its config"
-        return AgentHost(spec.name, fixed_agents=[
-            controller.itc_agent(spec.jmap, spec.itc, spec.step_ns, spec.fleet)])
+        itc, fleet = spec.itc, spec.fleet
+        assert itc is not None and fleet is not None, "the ITC's host needs its config"
+
+        def make_itc(restarted: bool) -> Agent:
+            return controller.itc_agent(spec.jmap, itc, spec.step_ns, fleet, restarted)
+
+        first = make_itc(False)
+        return AgentHost(spec.name, fixed_agents=[first], remake={first.agent_id: make_itc})
     assert spec.agents is not None, "a vehicle host needs the vehicles' configuration"
     ctx = VehicleContext(jmap=spec.jmap, agents=spec.agents, step_ns=spec.step_ns)
     return AgentHost(spec.name, make_agent=controller.vehicle_factory(ctx))

@@ -3,14 +3,14 @@
 Per step, in this order, all at the step's time: the departures, the ground truth, the
 arrivals and the collisions; each host's accepted commands (and the lights they set);
 the agents' logs; the frames transmitted; the copies delivered and dropped; the
-messages rejected, by reason.
+messages rejected, by reason; the faults that started or ended.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from comms.medium import REASONS, StepRadioLog, copy_columns
+from comms.medium import StepRadioLog, copy_columns
 from comms.wire import SetLight
 from logs import records as rec
 from logs.recorder import Recorder
@@ -28,6 +28,10 @@ class StepRecorder:
         self._truth(step, t)
         self._answers(step, t)
         self._radio(step.radio, t)
+        if step.faults:
+            self.recorder.write("/faults", rec.FaultEvents(events=[
+                rec.FaultEvent(name=f.name, kind=f.kind, event=f.event) for f in step.faults]),
+                t)
         rejected = step.answers.rejected + step.transport_rejected
         for reason, count in sorted(rejected.items()):
             self.recorder.write("/v2x/rejected", rec.Rejected(reason=reason, count=count), t)
@@ -65,11 +69,13 @@ class StepRecorder:
                 self.recorder.write("/v2x/delivered", rec.Delivered(
                     frame_type=d.frame_type, sender=d.sender, seq=d.seq, receiver=d.receiver,
                     latency_ns=(d.value - d.send_t_ns).tolist(),
+                    distance_m=np.round(d.distance_m, 1).tolist(),
                 ), t)
         if radio.dropped_chunks:
             x = copy_columns(radio.dropped_chunks)
             if x.sender:
                 self.recorder.write("/v2x/dropped", rec.Dropped(
                     frame_type=x.frame_type, sender=x.sender, seq=x.seq, receiver=x.receiver,
-                    reason=np.array(REASONS, dtype=object)[x.value].tolist(),
+                    reason=np.array(radio.reasons, dtype=object)[x.value].tolist(),
+                    distance_m=np.round(x.distance_m, 1).tolist(),
                 ), t)

@@ -9,8 +9,11 @@ It is the driver's bookkeeping: nothing of it is sent to a controller.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
+
+import msgspec
 
 from comms import wire
 from comms.keyed_random import id_hash
@@ -24,6 +27,18 @@ class FixedAgent:
     agent_id: str
     host: str
     xy: tuple[float, float]
+    station: str = "rsu"
+
+
+@dataclass(frozen=True)
+class NodeFaults:
+    """What faults of the nodes do to a step's ticks (comms.faults.FaultEngine): agents
+    paused or restarted, position fixes off (m, east and north, per vehicle), clocks off."""
+
+    paused: frozenset[str] = frozenset()
+    restart: frozenset[str] = frozenset()
+    position_errors_m: dict[str, tuple[float, float]] | None = None
+    clock_offsets_ns: dict[str, int] | None = None
 
 
 def vehicle_host_of(vehicle_id: str, vehicle_hosts: Sequence[str]) -> str:
@@ -39,6 +54,7 @@ class Roster:
         self.hosts: tuple[str, ...] = tuple(sorted(
             {a.host for a in self.fixed} | set(self.vehicle_hosts)))
         self.host_of: dict[str, str] = {a.agent_id: a.host for a in self.fixed}
+        self.station_of: dict[str, str] = {a.agent_id: a.station for a in self.fixed}
 
     def admit(self, departed: Iterable[wire.Spawn]) -> list[tuple[str, str]]:
         """(vehicle, host) of each departed vehicle, now on the roster."""
@@ -51,23 +67,38 @@ class Roster:
         for spawn in departed:
             host = vehicle_host_of(spawn.vehicle_id, self.vehicle_hosts)
             self.host_of[spawn.vehicle_id] = host
+            self.station_of[spawn.vehicle_id] = spawn.station_type
             admitted.append((spawn.vehicle_id, host))
         return admitted
 
     def forget(self, arrived: Iterable[str]) -> None:
         for vehicle_id in arrived:
             self.host_of.pop(vehicle_id, None)
+            self.station_of.pop(vehicle_id, None)
 
     def hosts_agent(self, host: str, agent_id: str) -> bool:
         return self.host_of.get(agent_id) == host
 
     def ticks(self, truth: StepTruth, due: Mapping[str, Sequence[wire.Delivery]],
-              ) -> dict[str, bytes]:
+              nodes: NodeFaults | None = None) -> dict[str, bytes]:
         """Each host's encoded Tick of the step: its departures, arrivals, its own vehicles'
-        states (each vehicle's truth goes to its own host only) and its deliveries."""
+        states (each vehicle's own truth, as its position fix gives it, goes to its own
+        host only), its deliveries, and the faults of its agents."""
+        nodes = nodes or NodeFaults()
         spawned: dict[str, list[wire.Spawn]] = {n: [] for n in self.hosts}
         removed: dict[str, list[str]] = {n: [] for n in self.hosts}
         states: dict[str, list[wire.VehicleState]] = {n: [] for n in self.hosts}
+        per_host: dict[str, dict[str, list[str]]] = {n: {"paused": [], "restart": []}
+                                                     for n in self.hosts}
+        offsets: dict[str, dict[str, int]] = {n: {} for n in self.hosts}
+        for which, agents in (("paused", nodes.paused), ("restart", nodes.restart)):
+            for agent_id in sorted(agents):
+                if agent_id in self.host_of:
+                    per_host[self.host_of[agent_id]][which].append(agent_id)
+        for agent_id, offset in sorted((nodes.clock_offsets_ns or {}).items()):
+            if agent_id in self.host_of:
+                offsets[self.host_of[agent_id]][agent_id] = offset
+        errors = nodes.position_errors_m or {}
         for spawn in truth.departed:
             spawned[self.host_of[spawn.vehicle_id]].append(spawn)
         for vid in truth.arrived:
@@ -75,12 +106,29 @@ class Roster:
             if host is not None:
                 removed[host].append(vid)
         for state in truth.states:
-            states[self.host_of[state.vehicle_id]].append(state)
+            error = errors.get(state.vehicle_id)
+            states[self.host_of[state.vehicle_id]].append(
+                state if error is None else misplaced(state, *error))
         return {
             host: wire.encode(wire.Tick(
                 k=truth.k, t_ns=truth.t_ns, spawned=tuple(spawned[host]),
                 removed=tuple(removed[host]), states=tuple(states[host]),
                 deliveries=tuple(due.get(host, ())),
+                paused=tuple(per_host[host]["paused"]), restart=tuple(per_host[host]["restart"]),
+                clock_offsets_ns=offsets[host],
             ))
             for host in self.hosts
         }
+
+
+def misplaced(state: wire.VehicleState, east_m: float, north_m: float) -> wire.VehicleState:
+    """A vehicle's state as a position fix that is off by (east, north) gives it: its
+    position, and along its heading its distance to the stop line and on its lane (the
+    lane itself is map-matched, as it was)."""
+    heading = math.radians(state.heading_deg)  # SUMO: 0 = north, clockwise
+    along_m = east_m * math.sin(heading) + north_m * math.cos(heading)
+    dist = state.dist_to_stop_m
+    return msgspec.structs.replace(
+        state, x_m=state.x_m + east_m, y_m=state.y_m + north_m,
+        lane_pos_m=state.lane_pos_m + along_m,
+        dist_to_stop_m=max(dist - along_m, 0.0) if dist >= 0 else dist)

@@ -27,8 +27,9 @@ import msgspec
 
 from comms import wire
 from comms.channel import ChannelModel
+from comms.faults import FaultEngine, approach_lines
 from comms.keys import RunKeys
-from comms.medium import Medium
+from comms.medium import REASONS, Medium
 from comms.transport import HostFailure
 from comms.units import NS_PER_S, s_to_ns
 from comms.zenoh_transport import ZenohTransport, open_session, run_socket_endpoint
@@ -37,7 +38,7 @@ from itc.conflicts import CONFLICT_WIDTH_M, conflict_zones
 from logs import records as rec
 from logs.metrics import Metrics, with_config
 from logs.recorder import Recorder
-from sim.config import RunConfig
+from sim.config import ConfigError, RunConfig
 from sim.pipeline.hosts import ITC_HOST, HostSpec, ProcessHosts, ThreadHosts
 from sim.pipeline.record import StepRecorder
 from sim.pipeline.roster import FixedAgent, Roster
@@ -177,6 +178,16 @@ class Run:
             lanes=lane_shapes(files.net_file)), 0)
         return recorder
 
+    def _faults(self, files: ScenarioFiles) -> FaultEngine:
+        """The fault profile's engine, its approach regions on the junction's lanes."""
+        lanes = [(lane.edge_id, lane.shape) for lane in lane_shapes(files.net_file)
+                 if files.jmap.approach_of_lane(lane.lane_id) is not None]
+        try:
+            return FaultEngine(self.cfg.faults, self.cfg.seed, len(REASONS),
+                               approach_lines(lanes))
+        except ValueError as exc:
+            raise ConfigError(f"faults: {exc}") from None
+
     def _run_info(self, specs: list[HostSpec]) -> bytes:
         """The answer to `vtl/<run>/setup`: the external hosts' specs."""
         return wire.encode(wire.RunInfo(
@@ -217,9 +228,11 @@ class Run:
             transport = ZenohTransport(session, self.keys, tuple(s.name for s in specs),
                                        cfg.host_timeout_s, hosts.health_check,
                                        setup=self._run_info(specs))
-            sim = CoSimulation(driver, Medium(ChannelModel(cfg.channel, cfg.seed), cfg.step_ns),
+            faults = self._faults(files)
+            sim = CoSimulation(driver, Medium(ChannelModel(cfg.channel, cfg.seed), cfg.step_ns,
+                                              faults),
                                transport, self._roster(files), StepRecorder(recorder),
-                               light_hosts=frozenset({ITC_HOST}))
+                               light_hosts=frozenset({ITC_HOST}), faults=faults)
             driver.start()
             ready_s = READY_TIMEOUT_S
             if cfg.external_hosts:

@@ -152,7 +152,7 @@ def test_duplicate_reorder_and_corrupt_mark_their_share() -> None:
     held = b.arrival_ns > b.send_t_ns + 2 * NS_PER_MS
     assert np.mean(held) == pytest.approx(0.2, abs=0.01)
     assert np.all(b.arrival_ns[held] == b.send_t_ns[held] + 52 * NS_PER_MS)
-    assert np.mean(b.corrupt) == pytest.approx(0.05, abs=0.005)
+    assert np.mean(b.damage == BASE + 2) == pytest.approx(0.05, abs=0.005)
     assert np.all(b.reason == 0)  # none of these drops a copy
 
 
