@@ -16,6 +16,7 @@ from comms.wire import VehicleState
 
 class EvAgent(VehicleAgent):
     station_type: StationType = "ev"
+    reacts: tuple[str, ...] = ("EvAck",)  # it stops asking as soon as the ack arrives
 
     def __init__(self, *args, **kwargs) -> None:  # type: ignore[no-untyped-def]
         super().__init__(*args, **kwargs)
@@ -34,7 +35,7 @@ class EvAgent(VehicleAgent):
 
     def step(self, step: StepInput) -> StepOutput:
         out = super().step(step)
-        if step.state is not None:
+        if step.state is not None and not step.event:  # it asks and clears on its steps
             self.priority(step, step.state, out)
         return out
 

@@ -28,6 +28,7 @@ from comms.wire import (
     Listening,
     Spawn,
     Tick,
+    VehicleState,
     decode_frame,
     pack_frames,
 )
@@ -54,13 +55,18 @@ class AgentHost:
         self._make_agent = make_agent
         self._agents: dict[str, Agent] = {a.agent_id: a for a in fixed_agents}
         self._remake = remake or {}
-        self._listens: dict[str, tuple[str, ...]] = {}  # what the air was last told
+        # What the air was last told of each agent: (its listen set, what it reacts to).
+        self._listens: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {}
+        self._states: dict[str, VehicleState] = {}  # the vehicles' states of the last tick
+        self._clock_offsets_ns: dict[str, int] = {}
 
     @property
     def agents(self) -> dict[str, Agent]:
         return self._agents
 
     def handle(self, tick: Tick) -> Done:
+        if tick.event:
+            return self._react(tick)
         for vid in tick.removed:
             if self._agents.pop(vid, None) is not None:
                 self._listens.pop(vid, None)
@@ -74,24 +80,42 @@ class AgentHost:
                 self._agents[agent_id] = self._remake[agent_id](True)
                 self._listens.pop(agent_id, None)
         inbox, rejected = _inboxes(tick.deliveries)
-        states = {s.vehicle_id: s for s in tick.states}
+        self._states = {s.vehicle_id: s for s in tick.states}
+        self._clock_offsets_ns = dict(tick.clock_offsets_ns)
+        paused = set(tick.paused)
+        inputs = [(agent_id, StepInput(
+            tick.k, tick.t_ns + self._clock_offsets_ns.get(agent_id, 0),
+            self._states.get(agent_id), tuple(inbox.get(agent_id, ()))))
+            for agent_id in sorted(self._agents) if agent_id not in paused]
+        return self._run(tick.k, inputs, rejected)
+
+    def _react(self, tick: Tick) -> Done:
+        """An event tick: each agent with copies runs at the arrival of its last one."""
+        inbox, rejected = _inboxes(tick.deliveries)
+        arrival: dict[str, int] = {}
+        for delivery in tick.deliveries:
+            for receiver in delivery.to:
+                arrival[receiver] = max(arrival.get(receiver, 0), delivery.arrival_t_ns)
+        inputs = [(agent_id, StepInput(
+            tick.k, arrival[agent_id] + self._clock_offsets_ns.get(agent_id, 0),
+            self._states.get(agent_id), tuple(inbox[agent_id]), event=True))
+            for agent_id in sorted(inbox) if agent_id in self._agents]
+        return self._run(tick.k, inputs, rejected)
+
+    def _run(self, k: int, inputs: list[tuple[str, StepInput]],
+             rejected: dict[str, int]) -> Done:
+        """Run the agents on their inputs (in id order); their answers as one Done."""
         frames: list[Frame] = []
         commands: list[AnyCommand] = []
         logs: list[AgentLog] = []
-        paused = set(tick.paused)
-        offsets = tick.clock_offsets_ns
-        for agent_id in sorted(self._agents):
-            if agent_id in paused:
-                continue
-            agent = self._agents[agent_id]
-            out = agent.step(StepInput(tick.k, tick.t_ns + offsets.get(agent_id, 0),
-                                       states.get(agent_id), tuple(inbox.get(agent_id, ()))))
+        for agent_id, step in inputs:
+            out = self._agents[agent_id].step(step)
             frames.extend(out.frames)
             commands.extend(out.commands)
             logs.extend(out.logs)
         return Done(
             host=self.name,
-            k=tick.k,
+            k=k,
             frames=pack_frames(frames),  # type: ignore[arg-type]
             commands=tuple(commands),
             listening=self._listen_changes(),
@@ -100,14 +124,15 @@ class AgentHost:
         )
 
     def _listen_changes(self) -> tuple[Listening, ...]:
-        """Agents whose listen set changed in this step; a new agent's first set is a
-        change from listening to nothing."""
+        """Agents whose listen set (or what they react to) changed in this step; a new
+        agent's first set is a change from listening to nothing."""
         changed = []
         for agent_id in sorted(self._agents):
-            listens = self._agents[agent_id].listens
-            if tuple(listens) != self._listens.get(agent_id, ()):
-                self._listens[agent_id] = tuple(listens)
-                changed.append(Listening(agent_id=agent_id, listens=tuple(listens)))
+            agent = self._agents[agent_id]
+            now = (tuple(agent.listens), tuple(getattr(agent, "reacts", ())))
+            if now != self._listens.get(agent_id, ((), ())):
+                self._listens[agent_id] = now
+                changed.append(Listening(agent_id=agent_id, listens=now[0], reacts=now[1]))
         return tuple(changed)
 
     def serve(self, clock: HostClock, first_tick_timeout_s: float) -> int:

@@ -133,7 +133,7 @@ class VehicleAgent:
         if state is None:  # not in the network this step (should not happen)
             return out
         self.obey(step, state, out)
-        if step.k % self._beacon_every == self._beacon_phase:
+        if not step.event and step.k % self._beacon_every == self._beacon_phase:
             out.frames.append(self.beacon(step.t_ns, state))
         return out
 

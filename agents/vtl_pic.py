@@ -315,10 +315,16 @@ class VtlPicVehicle(VehicleAgent):
         return super().without_light(t_ns, shown) or (
             held is not None and t_ns - held > self._light_timeout_ns)
 
+    @property
+    def reacts(self) -> tuple[str, ...]:
+        """While it runs the light it answers an EV's request at once."""
+        return ("EvRequest", "EvClear") if self.role.light is not None else ()
+
     def step(self, step: StepInput) -> StepOutput:
         out = super().step(step)
         if step.state is not None:
             out.frames += self.role.step(step.t_ns, step.state, self.radio, out.logs)
-            near = self.role.wants_beacons(step.t_ns, step.state)
-            self.listens = self.NEAR if near else self.FAR
+            if not step.event:
+                near = self.role.wants_beacons(step.t_ns, step.state)
+                self.listens = self.NEAR if near else self.FAR
         return out

@@ -18,9 +18,10 @@ from comms.wire import AgentLog, AnyCommand, VehicleState
 @dataclass(slots=True)
 class StepInput:
     k: int
-    t_ns: int
+    t_ns: int  # the agent's time: the step's, or, in an event, its frames' arrival
     state: VehicleState | None  # own ground truth; None for road-side units
     inbox: tuple[Frame, ...]  # in order of (arrival time, sender, seq)
+    event: bool = False  # a reaction to frames within the step, not the step's own run
 
 
 @dataclass(slots=True)
@@ -36,5 +37,9 @@ class Agent(Protocol):
     # to one station type of sender ("Beacon:ev"). An agent may change them in step():
     # the host reports the change and the air applies it from that step's frames on.
     listens: tuple[str, ...]
+    # Frame types it reacts to at their arrival, within the step (optional; default none).
+    # In an event its step() gets only those frames, with event=True and t_ns their
+    # arrival; it should only react (no periodic sending: that belongs to its steps).
+    # reacts: tuple[str, ...]
 
     def step(self, step: StepInput) -> StepOutput: ...

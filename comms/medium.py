@@ -58,6 +58,7 @@ class _Listener:
     listens: frozenset[str]
     fixed_xy: tuple[float, float] | None
     station: str  # car, ev or rsu: what faults may target
+    reacts: frozenset[str] = frozenset()  # frame types it takes at arrival, within a step
 
 
 @dataclass(frozen=True)
@@ -178,6 +179,7 @@ class Medium:
         # (None: all of them).
         self._by_type: dict[str, list[tuple[_Listener, frozenset[str] | None]]] = {}
         self._pending: dict[int, list[_InFlight]] = defaultdict(list)
+        self._now: list[_InFlight] = []  # copies due within the step they were sent in
         self._ids: list[str] = []  # every agent id ever joined, by serial
         self._serial_of: dict[str, int] = {}
 
@@ -202,12 +204,15 @@ class Medium:
         )
         self._by_type.clear()
 
-    def listen(self, agent_id: str, listens: tuple[str, ...]) -> bool:
+    def listen(self, agent_id: str, listens: tuple[str, ...],
+               reacts: tuple[str, ...] = ()) -> bool:
         """From now on the agent receives these frame types (its copies in flight still
-        arrive); False if it is not on the air."""
+        arrive), those of `reacts` at their arrival within a step; False if it is not on
+        the air."""
         listener = self._listeners.get(agent_id)
         if listener is None:
             return False
+        listener.reacts = frozenset(reacts)
         if listener.listens != frozenset(listens):
             listener.listens = frozenset(listens)
             self._by_type.clear()
@@ -335,8 +340,17 @@ class Medium:
             rows_d = np.concatenate([rows_d, distance[twice]])
             rows_damage = np.concatenate([rows_damage, damage[twice]])
         due_step = np.maximum(k + 1, -(-rows_at // self.step_ns))  # ceil without floats
-        for step in np.unique(due_step).tolist():
-            rows = due_step == step
+        now = rows_at < (k + 1) * self.step_ns
+        if now.any():  # receivers that react to it at once take it within this step
+            reactive = np.array([frame_type in lst.reacts for lst, _ in listeners], dtype=bool)
+            by_serial = np.zeros(int(serials.max()) + 1, dtype=bool)
+            by_serial[serials] = reactive
+            now &= by_serial[rows_rx]
+            if now.any():
+                self._now.append(_InFlight(frames, send_t, rows_f[now], rows_rx[now],
+                                           rows_at[now], rows_d[now], rows_damage[now]))
+        for step in np.unique(due_step[~now]).tolist():
+            rows = ~now & (due_step == step)
             self._pending[step].append(_InFlight(
                 frames, send_t, rows_f[rows], rows_rx[rows], rows_at[rows], rows_d[rows],
                 rows_damage[rows]))
@@ -363,8 +377,21 @@ class Medium:
 
         A copy a fault corrupted is handed over as damaged bytes, which the receiver's
         host cannot decode: it is recorded as dropped, by that fault."""
+        return self._deliver(self._pending.pop(k, []), log)
+
+    def events(self, log: StepRadioLog) -> dict[str, list[Delivery]]:
+        """The copies that arrived within the step they were sent in, for receivers that
+        react to them at once, per host; none are left for later."""
+        batches, self._now = self._now, []
+        return self._deliver(batches, log)
+
+    @property
+    def has_events(self) -> bool:
+        return bool(self._now)
+
+    def _deliver(self, batches: list[_InFlight], log: StepRadioLog,
+                 ) -> dict[str, list[Delivery]]:
         log.reasons = self.reasons
-        batches = self._pending.pop(k, [])
         if not batches:
             return {}
         frames: list[Frame] = []

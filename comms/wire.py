@@ -23,7 +23,7 @@ from comms.kinematics import VehicleLimits
 # Spawn.limits (the vehicle's own acceleration, braking and top speed); SetDisplay;
 # the faults of nodes in Tick (paused, restart, clock_offsets_ns), damaged deliveries
 # (Delivery.damaged) and what a host's decoders refused (Done.rejected)
-PROTOCOL_VERSION = 4
+PROTOCOL_VERSION = 5
 
 
 class VehicleState(msgspec.Struct, frozen=True, array_like=True):
@@ -67,11 +67,15 @@ class Delivery(msgspec.Struct, frozen=True, kw_only=True):
 
 
 class Tick(msgspec.Struct, frozen=True, kw_only=True):
-    """Step k for one host."""
+    """Step k for one host; an event tick (`event`) hands over only the copies that
+    arrived within the step for agents that react to them at once: each such agent runs
+    at the arrival of its last one, on its state of the step, and sends what it reacts
+    with then."""
 
     k: int
     t_ns: int
     stop: bool = False  # the run is over: the host answers nothing and exits
+    event: bool = False
     spawned: tuple[Spawn, ...] = ()
     removed: tuple[str, ...] = ()
     states: tuple[VehicleState, ...] = ()
@@ -131,6 +135,10 @@ class Listening(msgspec.Struct, frozen=True, kw_only=True):
 
     agent_id: str
     listens: tuple[str, ...]
+    # The frame types it reacts to at their arrival, within the step (sub-step events,
+    # docs/wire.md): a copy of one that arrives before the next step is handed over at
+    # once, in an event tick. The rest wait for the next step's tick.
+    reacts: tuple[str, ...] = ()
 
 
 class AgentLog(msgspec.Struct, frozen=True, kw_only=True):

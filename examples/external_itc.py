@@ -20,7 +20,7 @@ import time
 
 import zenoh
 
-PROTOCOL = 4
+PROTOCOL = 5
 NS_PER_S = 1_000_000_000
 LISTENS = ["Beacon", "EvRequest", "EvClear"]  # what vtl's ITC listens to (radio load alike)
 
@@ -133,6 +133,9 @@ def serve(session: zenoh.Session, run: dict, name: str) -> int:
             tick = json.loads(data)
             if tick.get("stop"):
                 return steps
+            if tick.get("event"):  # copies for agents that react at arrival: it has none
+                done_pub.put(json.dumps({"host": name, "k": tick["k"]}))
+                continue
             frames, commands = itc.step(tick["t_ns"])
             done = {"host": name, "k": tick["k"], "frames": frames, "commands": commands,
                     "listening": [] if said_listens else [

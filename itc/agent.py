@@ -54,6 +54,11 @@ class ItcAgent:
         self._startup_from = -1
         return wanted
 
+    @property
+    def reacts(self) -> tuple[str, ...]:
+        """What it takes at arrival, within a step: what its controller answers at once."""
+        return tuple(getattr(self.controller, "reacts_to", ()))
+
     def step(self, step: StepInput) -> StepOutput:
         self.view.update(step.t_ns, step.inbox)
         decision = self.controller.step(self.view, self.radio, self._xy)

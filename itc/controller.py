@@ -25,5 +25,8 @@ class Decision:
 
 class Controller(Protocol):
     name: str
+    # Frame types it answers at their arrival, within the step (an EvRequest's EvAck): the
+    # ITC then runs it at that time too (optional attribute; default none).
+    # reacts_to: tuple[str, ...]
 
     def step(self, view: ItcView, radio: Radio, xy: tuple[float, float]) -> Decision: ...

@@ -127,6 +127,7 @@ class EtlsaController:
     then yellow and all-red towards `next_key`."""
 
     name = "etlsa"
+    reacts_to: tuple[str, ...] = ("EvRequest", "EvClear")  # EV priority at once
 
     def __init__(self, jmap: JunctionMap, config: ItcConfig, step_ns: int) -> None:
         if not jmap.tls_id:

@@ -57,6 +57,7 @@ class _Ev:
 
 
 class VtlEvController:
+    reacts_to: tuple[str, ...] = ("EvRequest", "EvClear")  # EV priority at once
     name = "vtl-ev"
 
     def __init__(self, jmap: JunctionMap, config: ItcConfig, step_ns: int,

@@ -39,6 +39,16 @@ class Answers:
     logs: list[wire.AgentLog] = field(default_factory=list)
     rejected: Counter[str] = field(default_factory=Counter)
 
+    def merge(self, other: Answers) -> None:
+        """Add a later round's answers (an event tick's) to these."""
+        self.frames.extend(other.frames)
+        self.frames_json.extend(other.frames_json)
+        for host, commands in other.commands.items():
+            self.commands.setdefault(host, []).extend(commands)
+        self.listening.extend(other.listening)
+        self.logs.extend(other.logs)
+        self.rejected.update(other.rejected)
+
     @property
     def all_commands(self) -> list[wire.AnyCommand]:
         return [c for host in sorted(self.commands) for c in self.commands[host]]

@@ -121,6 +121,20 @@ class Roster:
         }
 
 
+    def event_ticks(self, truth: StepTruth, events: Mapping[str, Sequence[wire.Delivery]],
+                    nodes: NodeFaults | None = None) -> dict[str, bytes]:
+        """Each host's event tick: the copies that arrived within the step for its agents
+        that react to them (a host without any gets an empty one, and answers at once)."""
+        paused = (nodes or NodeFaults()).paused
+        out = {}
+        for host in self.hosts:
+            deliveries = tuple(d for d in events.get(host, ())
+                               if not paused.intersection(d.to))
+            out[host] = wire.encode(wire.Tick(k=truth.k, t_ns=truth.t_ns, event=True,
+                                              deliveries=deliveries))
+        return out
+
+
 def misplaced(state: wire.VehicleState, east_m: float, north_m: float) -> wire.VehicleState:
     """A vehicle's state as a position fix that is off by (east, north) gives it: its
     position, and along its heading its distance to the stop line and on its lane (the

@@ -12,7 +12,9 @@ sink (the recorder, or nothing). Per step k:
 3. hosts: each host gets its tick (its vehicles' own states, its deliveries) and
    answers; the answers are checked (sim.pipeline.answers);
 4. air: the accepted listen sets apply, then the frames sent at t_k enter the air,
-   decided on the senders' true positions;
+   decided on the senders' true positions; copies that arrive within the step for
+   agents that react to them at once go out in event ticks, and what those agents send
+   in reply enters the air at their arrival (sub-step events, docs/wire.md);
 5. actuation: the accepted commands go to the truth source, for step k+1;
 6. record: what happened (`StepRecord`) goes to the sink, and is returned.
 """
@@ -48,6 +50,7 @@ class StepRecord:
 
 
 StepSink = Callable[[StepRecord], None]
+MAX_EVENT_ROUNDS = 8  # reactions to reactions within one step (a request, its ack, ...)
 
 
 class CoSimulation:
@@ -83,9 +86,9 @@ class CoSimulation:
         nodes, transitions = self._node_faults(truth, previous_ns)
         dones = self.transport.exchange(truth.k, self.roster.ticks(truth, due, nodes))
         answers = collect_answers(dones, self.roster, self.light_hosts)
-        for change in answers.listening:
-            self.air.listen(change.agent_id, change.listens)
-        self.air.transmit(truth.k, answers.frames, truth.positions(), radio)
+        positions = truth.positions()
+        self._to_air(truth.k, answers, positions, radio, None)
+        self._react(truth, answers, positions, radio, nodes)
         self.truth.apply(answers.all_commands)
         self.roster.forget(truth.arrived)
         record = StepRecord(truth, answers, radio, self._new_transport_rejections(),
@@ -93,6 +96,34 @@ class CoSimulation:
         if self.sink is not None:
             self.sink(record)
         return record
+
+    def _to_air(self, k: int, answers: Answers, positions: dict[str, tuple[float, float]],
+                radio: StepRadioLog, send_t_ns: dict[str, int] | None) -> None:
+        for change in answers.listening:
+            self.air.listen(change.agent_id, change.listens, change.reacts)
+        self.air.transmit(k, answers.frames, positions, radio, send_t_ns)
+
+    def _react(self, truth: StepTruth, answers: Answers,
+               positions: dict[str, tuple[float, float]], radio: StepRadioLog,
+               nodes: NodeFaults | None) -> None:
+        """Sub-step events: copies that arrive within the step, for agents that react to
+        them at once, go to their hosts in event ticks; each agent runs at the arrival of
+        its last copy and what it sends leaves then (its true send time). Rounds follow
+        while answers arrive within the step, at most MAX_EVENT_ROUNDS."""
+        for _ in range(MAX_EVENT_ROUNDS):
+            if not self.air.has_events:
+                return
+            events = self.air.events(radio)
+            arrival: dict[str, int] = {}
+            for deliveries in events.values():
+                for d in deliveries:
+                    for receiver in d.to:
+                        arrival[receiver] = max(arrival.get(receiver, 0), d.arrival_t_ns)
+            ticks = self.roster.event_ticks(truth, events, nodes)
+            more = collect_answers(self.transport.exchange(truth.k, ticks), self.roster,
+                                   self.light_hosts)
+            answers.merge(more)
+            self._to_air(truth.k, more, positions, radio, arrival)
 
     def _node_faults(self, truth: StepTruth, previous_ns: int,
                      ) -> tuple[NodeFaults | None, list[Transition]]:

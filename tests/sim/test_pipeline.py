@@ -15,7 +15,7 @@ from agents.host import AgentHost
 from agents.vehicle import VehicleAgentConfig
 from comms import wire
 from comms.channel import ChannelConfig, ChannelModel, FrameChannelConfig
-from comms.frames import Beacon, EvRequest, Frame
+from comms.frames import Beacon, EvAck, EvRequest, Frame
 from comms.medium import Medium
 from comms.transport import DirectTransport, HostFailure
 from comms.wire import VehicleState
@@ -230,3 +230,48 @@ def test_a_host_that_fails_names_itself() -> None:
     sim.transport = DirectTransport(handlers)
     with pytest.raises(HostFailure, match="host h0 failed: RuntimeError: out of cheese"):
         sim.step()
+
+
+# -- sub-step events --------------------------------------------------------------------
+
+def _ev_round_trips(latency_ms: float) -> list[float]:
+    """EvRequest -> EvAck round trips (ms) of an EV asking an ETLSA ITC, from the air's
+    own log: the ack's arrival at the EV less the request's send time."""
+    jmap = f.junction_map()
+    cfg = ItcConfig()
+    itc = controller_spec("etlsa").itc_agent(jmap, cfg, STEP, f.FLEET)
+    ctx = VehicleContext(jmap=jmap, agents=VehicleAgentConfig(), step_ns=STEP)
+    hosts = {"h0": AgentHost("h0", controller_spec("etlsa").vehicle_factory(ctx)),
+             "itc": AgentHost("itc", fixed_agents=[itc])}
+    truth = ScriptedTruth([ScriptedVehicle("ev1", 1, _motion("ev1", 1, 30), station_type="ev",
+                                           route=("N_in", "S_out"))], STEP)
+    sim = CoSimulation(truth, Medium(ChannelModel(ChannelConfig(latency_ms=latency_ms), 1),
+                                     STEP),
+                       DirectTransport({n: _handler(h) for n, h in hosts.items()}),
+                       Roster([FixedAgent(ITC_ID, "itc", (0.0, 0.0))], ("h0",)),
+                       light_hosts=frozenset({"itc"}))
+    sent: dict[int, int] = {}
+    trips = []
+    for _ in range(30):
+        record = sim.step()
+        for frame in record.answers.frames:
+            if isinstance(frame, EvRequest):
+                sent[frame.seq] = frame.send_t_ns
+        for frame, receiver, arrival in record.radio.delivered:
+            if isinstance(frame, EvAck) and receiver == "ev1":
+                trips.append((arrival - sent[frame.request_seq]) / f.NS_PER_MS)
+    return trips
+
+
+@pytest.mark.parametrize("latency_ms", [2.0, 80.0])
+def test_an_ev_request_is_answered_at_its_arrival_not_at_the_next_step(latency_ms: float,
+                                                                        ) -> None:
+    """The ITC reacts to an EvRequest when it arrives, within the step: the round trip is
+    twice the latency (to 1 ms), not the 100 ms step plus the latency."""
+    trips = _ev_round_trips(latency_ms)
+    assert trips, "no EvAck reached the EV"
+    assert trips[0] == pytest.approx(2 * latency_ms, abs=1.0)
+
+
+def test_two_latencies_under_a_step_give_two_runs() -> None:
+    assert _ev_round_trips(2.0) != _ev_round_trips(80.0)
