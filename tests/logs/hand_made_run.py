@@ -109,5 +109,6 @@ def write(path: Path, with_map: bool = True, light: bool = False) -> Path:
     recorder = Recorder(path)
     for topic, record, t_ns in records(with_map, light):
         recorder.write(topic, record, t_ns)
+    recorder.write_summary({}, 4 * STEP_NS)  # after the end: a run that ended
     recorder.finish()
     return path
