@@ -148,6 +148,8 @@ class Delivered(msgspec.Struct, frozen=True, kw_only=True):
     latency_ns: list[int]  # arrival time decided by the channel minus the true send time
     # Sender to receiver when it was sent, m, to 0.1 m (empty in older logs).
     distance_m: list[float] = msgspec.field(default_factory=list)
+    # When it was sent, truly (a header's send time may be off: a skewed clock), ns.
+    sent_ns: list[int] = msgspec.field(default_factory=list)
 
 
 class Dropped(msgspec.Struct, frozen=True, kw_only=True):

@@ -70,6 +70,7 @@ class StepRecorder:
                     frame_type=d.frame_type, sender=d.sender, seq=d.seq, receiver=d.receiver,
                     latency_ns=(d.value - d.send_t_ns).tolist(),
                     distance_m=np.round(d.distance_m, 1).tolist(),
+                    sent_ns=d.send_t_ns.tolist(),
                 ), t)
         if radio.dropped_chunks:
             x = copy_columns(radio.dropped_chunks)
