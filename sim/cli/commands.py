@@ -262,6 +262,9 @@ def _add_config_parser(sub: argparse._SubParsersAction) -> None:
                                    "JSON: every key that --set accepts, and what a vtl run "
                                    "with the same options would use.")
     _add_config_options(p)
+    p.add_argument("--faults", action="store_true",
+                   help="list the kinds of fault a fault profile can hold, with their "
+                        "parameters and defaults (docs/faults.md), instead")
 
 
 SWEEP_EPILOG = """\
@@ -579,6 +582,11 @@ def _command(args: argparse.Namespace) -> int:
     if args.command == "report":
         return _cmd_report(args)
     if args.command == "config":
+        if args.faults:
+            from comms.fault_profile import describe_kinds
+
+            print(json.dumps(describe_kinds(), indent=2))
+            return 0
         cfg = resolve_config(args.config, _overrides(args))
         print(json.dumps(cfg.to_dict(), indent=2))
         return 0

@@ -1,7 +1,8 @@
 """The step recorder: each step's record, written to the run's MCAP (docs/design.md §8).
 
 Per step, in this order, all at the step's time: the departures, the ground truth, the
-arrivals and the collisions; each host's accepted commands (and the lights they set);
+arrivals, the collisions and the signal head's state when it changed (what SUMO shows,
+whoever set it); each host's accepted commands;
 the agents' logs; the frames transmitted; the copies delivered and dropped; the
 messages rejected, by reason; the faults that started or ended.
 """
@@ -11,7 +12,6 @@ from __future__ import annotations
 import numpy as np
 
 from comms.medium import StepRadioLog, copy_columns
-from comms.wire import SetLight
 from logs import records as rec
 from logs.recorder import Recorder
 from sim.pipeline.step import StepRecord
@@ -20,8 +20,10 @@ from sim.pipeline.step import StepRecord
 class StepRecorder:
     """A step sink (sim.pipeline.step.StepSink) that writes to a Recorder."""
 
-    def __init__(self, recorder: Recorder) -> None:
+    def __init__(self, recorder: Recorder, tls_id: str = "") -> None:
+        """tls_id: the junction's signal head, whose state the truth reports."""
         self.recorder = recorder
+        self.tls_id = tls_id
 
     def __call__(self, step: StepRecord) -> None:
         t = step.t_ns
@@ -46,15 +48,13 @@ class StepRecorder:
             write("/sim/arrived", rec.Arrived(ids=truth.arrived), t)
         if truth.collisions:
             write("/sim/collisions", rec.Collisions(collisions=truth.collisions), t)
+        if truth.light:
+            write("/sim/light", rec.LightState(tls_id=self.tls_id, state=truth.light), t)
 
     def _answers(self, step: StepRecord, t: int) -> None:
         answers, write = step.answers, self.recorder.write
         for host in sorted(answers.commands):
-            commands = answers.commands[host]
-            write("/cmd", rec.Commands(host=host, commands=commands), t)
-            for cmd in commands:
-                if isinstance(cmd, SetLight):
-                    write("/sim/light", rec.LightState(tls_id=cmd.tls_id, state=cmd.state), t)
+            write("/cmd", rec.Commands(host=host, commands=answers.commands[host]), t)
         if answers.logs:
             write("/agents/log", rec.AgentLogs(logs=answers.logs), t)
         if answers.frames:

@@ -231,7 +231,8 @@ class Run:
             faults = self._faults(files)
             sim = CoSimulation(driver, Medium(ChannelModel(cfg.channel, cfg.seed), cfg.step_ns,
                                               faults),
-                               transport, self._roster(files), StepRecorder(recorder),
+                               transport, self._roster(files),
+                               StepRecorder(recorder, files.jmap.tls_id),
                                light_hosts=frozenset({ITC_HOST}), faults=faults)
             driver.start()
             ready_s = READY_TIMEOUT_S

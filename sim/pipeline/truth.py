@@ -30,6 +30,7 @@ class StepTruth:
     time_loss_s: list[float]  # the simulator's time loss of each vehicle in `states` so far
     depart_delay_s: list[float]  # how late each vehicle of `departed` was let in
     waiting_to_enter: int  # vehicles due to depart that could not be inserted yet
+    light: str = ""  # what the junction's signal head shows now, when it changed ("": not)
 
     def positions(self) -> dict[str, tuple[float, float]]:
         return {s.vehicle_id: (s.x_m, s.y_m) for s in self.states}

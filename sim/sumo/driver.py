@@ -94,6 +94,7 @@ class SumoDriver:
         self._link_count = 1 + max((m.tls_link_index for m in jmap.movements), default=-1)
         self._front: dict[str, str] = {}  # approach lane -> its vehicle nearest the line
         self._head_shown = ""
+        self._light_seen = ""
         self.step_ns = s_to_ns(step_s)
         self._station_type_of: dict[str, str] = {}  # SUMO type id -> station type
         self._limits_of: dict[str, VehicleLimits] = {}  # SUMO type id -> its limits
@@ -145,7 +146,19 @@ class SumoDriver:
         # To the millisecond: finer says nothing, and each digit goes into every step's record.
         losses = [round(float(results[vid][libsumo.VAR_TIMELOSS]), 3) for vid in ids]
         return StepTruth(self._k, t_ns, departed, arrived, states, self._new_collisions(),
-                         losses, delays, len(libsumo.simulation.getPendingVehicles()))
+                         losses, delays, len(libsumo.simulation.getPendingVehicles()),
+                         self._light_change())
+
+    def _light_change(self) -> str:
+        """The signal head's state when it changed since the last step ("": it did not, or
+        the junction has none): ground truth of the light, for the log."""
+        if not self._tls_id:
+            return ""
+        shown = libsumo.trafficlight.getRedYellowGreenState(self._tls_id)
+        if shown == self._light_seen:
+            return ""
+        self._light_seen = shown
+        return str(shown)
 
     def _spawn(self, vid: str) -> Spawn:
         type_id = libsumo.vehicle.getTypeID(vid)
