@@ -55,7 +55,9 @@ __all__ = ["LOG_DIR", "PlannedRun", "RunOutcome", "SweepError", "Workers", "defa
 RESULTS_PARQUET = "results.parquet"
 RESULTS_CSV = "results.csv"
 BACKENDS = ("local", "ray")  # where the worker processes run: this machine, or Ray tasks
-_SWEEP_KEYS = {"name", "description", "base", "grid"}
+_SWEEP_KEYS = {"name", "description", "base", "grid", "cases"}
+_CASE_KEYS = {"name", "family", "intensity", "set"}
+CASE_COLUMNS = ("case", "case_family", "case_intensity")  # of each run's row, with cases
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 
 
@@ -70,19 +72,33 @@ def assign(data: dict[str, Any], key: str, value: Any) -> None:
 
 
 @dataclass(frozen=True)
+class Case:
+    """One alternative of a study: config values (a fault profile, say) with a name, the
+    family of cases it belongs to and its intensity in that family (for a figure against
+    intensity and the "where it breaks" table of `vtl report`)."""
+
+    name: str
+    values: dict[str, Any]
+    family: str = ""
+    intensity: float | None = None
+
+
+@dataclass(frozen=True)
 class SweepSpec:
-    """A sweep as written: its name, base values and grid axes (dotted keys)."""
+    """A sweep as written: its name, base values, grid axes (dotted keys) and cases."""
 
     name: str
     base: dict[str, Any]
     grid: dict[str, tuple[Any, ...]]
     source: str = "<sweep>"  # the file it came from, for error messages
+    cases: tuple[Case, ...] = ()
 
-    def combinations(self) -> Iterator[dict[str, Any]]:
-        """Every combination of the grid, in the order the axes are written."""
+    def combinations(self) -> Iterator[tuple[Case | None, dict[str, Any]]]:
+        """Every case with every combination of the grid, in the order written."""
         keys = list(self.grid)
-        for values in itertools.product(*(self.grid[k] for k in keys)):
-            yield dict(zip(keys, values, strict=True))
+        for case in self.cases or (None,):
+            for values in itertools.product(*(self.grid[k] for k in keys)):
+                yield case, dict(zip(keys, values, strict=True))
 
 
 def parse_sweep(data: dict[str, Any], source: str, default_name: str) -> SweepSpec:
@@ -109,7 +125,33 @@ def parse_sweep(data: dict[str, Any], source: str, default_name: str) -> SweepSp
     if not axes:
         raise SweepError(f"{source}: the grid is empty; give at least one key with a list "
                          "of values, e.g. seed = [1, 2]")
-    return SweepSpec(name=name, base=dict(flatten(base)), grid=axes, source=source)
+    return SweepSpec(name=name, base=dict(flatten(base)), grid=axes, source=source,
+                     cases=_cases(data.get("cases", []), source))
+
+
+def _cases(data: Any, source: str) -> tuple[Case, ...]:
+    """[[cases]] tables: name, family, intensity and `set` (config values)."""
+    if not isinstance(data, list) or not all(isinstance(c, dict) for c in data):
+        raise SweepError(f"{source}: cases must be [[cases]] tables")
+    out, names = [], set()
+    for i, case in enumerate(data):
+        unknown = sorted(set(case) - _CASE_KEYS)
+        if unknown:
+            raise SweepError(f"{source}: cases[{i}]: unknown key {unknown[0]!r}; a case has "
+                             "name, family, intensity and set (config values)")
+        name = case.get("name")
+        if not isinstance(name, str) or not name or name in names:
+            raise SweepError(f"{source}: cases[{i}] needs a name of its own, got {name!r}")
+        names.add(name)
+        intensity = case.get("intensity")
+        if intensity is not None and not isinstance(intensity, int | float):
+            raise SweepError(f"{source}: case {name}: intensity must be a number")
+        values = case.get("set", {})
+        if not isinstance(values, dict):
+            raise SweepError(f"{source}: case {name}: set must be a table of config keys")
+        out.append(Case(name, dict(flatten(values)), str(case.get("family", "")),
+                        None if intensity is None else float(intensity)))
+    return tuple(out)
 
 
 def load_sweep(path: Path) -> SweepSpec:
@@ -137,10 +179,16 @@ def plan(spec: SweepSpec) -> list[PlannedRun]:
     """Resolve every combination; the first bad one is a one-line SweepError."""
     runs: list[PlannedRun] = []
     seen: dict[str, dict[str, Any]] = {}
-    for point in spec.combinations():
+    for case, grid_point in spec.combinations():
         data: dict[str, Any] = {}
-        for key, value in itertools.chain(spec.base.items(), point.items()):
+        values = case.values if case is not None else {}
+        for key, value in itertools.chain(spec.base.items(), values.items(),
+                                          grid_point.items()):
             assign(data, key, value)
+        point = dict(grid_point)
+        if case is not None:
+            point |= dict(zip(CASE_COLUMNS, (case.name, case.family, case.intensity),
+                              strict=True))
         try:
             cfg = build_config(data)
         except ConfigError as exc:
@@ -346,8 +394,10 @@ def _cell(value: Any) -> Any:
 
 
 def result_rows(run: PlannedRun, summary: dict) -> list[dict[str, Any]]:
-    """One row per volume segment: the segment's metrics, then the run's config."""
+    """One row per volume segment: the segment's metrics, then the run's config (and its
+    case's name, family and intensity, in a study of cases)."""
     config = {key: _cell(value) for key, value in flatten(run.cfg.to_dict())}
+    config |= {key: run.point[key] for key in CASE_COLUMNS if key in run.point}
     rows = []
     for seg in summary["segments"]:
         row: dict[str, Any] = {"run_name": run.name}
