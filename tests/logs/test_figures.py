@@ -79,7 +79,8 @@ def test_a_real_run_s_figures_rest_on_its_records(lossy_vtl_ev_log: Path,
     assert set(crossing) <= set(final)
     on_time = [abs(crossing[v] - final[v]) <= 1.0 for v in crossing]
     assert sum(on_time) / len(on_time) > 0.9
-    assert data.bands == []  # vtl-ev: no light
+    # vtl-ev runs no phases: SUMO's light, where the log records it, is green throughout.
+    assert {b.state for b in data.bands} <= {"G", "g"}
     curves = radio.pdr_by_distance()
     # Reservations are lost 7 times in 10 (channel.frames.Reservation.loss), beacons never
     # within range (300 m).
