@@ -147,5 +147,5 @@ class RadioStats:
 
 def _recorded_distances(record: r.Delivered | r.Dropped) -> list[float] | None:
     """The record's own sender-receiver distances, where the log has them."""
-    distances = getattr(record, "distance_m", None)  # recorded in newer logs only
+    distances = record.distance_m  # empty in older logs
     return distances if distances and len(distances) == len(record.sender) else None

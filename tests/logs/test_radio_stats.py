@@ -2,8 +2,7 @@
 
 from __future__ import annotations
 
-from types import SimpleNamespace
-
+import msgspec
 import numpy as np
 import pytest
 
@@ -54,9 +53,14 @@ def test_latency_is_per_frame_type_in_ms() -> None:
 
 
 def test_a_log_s_own_distances_are_used_when_it_has_them() -> None:
-    record = SimpleNamespace(sender=["a", "b"], distance_m=[10.0, 20.0])
-    assert _recorded_distances(record) == [10.0, 20.0]  # type: ignore[arg-type]
-    assert _recorded_distances(SimpleNamespace(sender=["a"], distance_m=[])) is None  # type: ignore[arg-type]
+    records = run.records()
+    for i, (topic, record, t_ns) in enumerate(records):
+        if isinstance(record, rec.Delivered | rec.Dropped):
+            records[i] = (topic, msgspec.structs.replace(
+                record, distance_m=[123.0] * len(record.sender)), t_ns)
+    curves = fed(records, bin_m=100.0).pdr_by_distance()
+    assert {kind: c.total.tolist() for kind, c in curves.items()} == {
+        "Beacon": [0, 3], "Reservation": [0, 1]}
     assert _recorded_distances(rec.Dropped(frame_type=["Beacon"], sender=["a"], seq=[0],
                                            receiver=["b"], reason=["loss"])) is None
 
