@@ -339,6 +339,11 @@ def _add_report_parser(sub: argparse._SubParsersAction) -> None:
                    help="where the figures and report.md go (default DIR/report/)")
     p.add_argument("--no-timeseries", action="store_true",
                    help="skip the queue-over-time figure (it reads every run.mcap)")
+    p.add_argument("--x", metavar="FIELD",
+                   help="also draw each whole-run metric (throughput, delays, collisions, "
+                        "PDR, latency, ...) against this swept field, e.g. channel.loss "
+                        "(a study of [[cases]] is drawn against its families' intensities "
+                        "anyway)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -546,7 +551,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
     if args.out is not None:
         writable_dir(args.out)
     try:
-        report = make_report(args.dir, args.out, timeseries=not args.no_timeseries)
+        report = make_report(args.dir, args.out, timeseries=not args.no_timeseries, x=args.x)
     except ReportError as exc:
         print(f"vtl: error: {exc}", file=sys.stderr)
         return 2

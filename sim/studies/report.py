@@ -15,7 +15,6 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import msgspec
 import numpy as np
@@ -27,7 +26,10 @@ from mcap.stream_reader import StreamReader
 from comms.units import NS_PER_S
 from sim.config import RunConfig
 from sim.pipeline.run import MCAP_FILE
-from sim.studies.sweep import RESULTS_CSV, RESULTS_PARQUET
+from sim.studies.common import ReportError, legend, pyplot, t95
+from sim.studies.sweep import RESULTS_CSV, RESULTS_PARQUET, RUNS_CSV, RUNS_PARQUET
+
+__all__ = ["ReportError", "make_report", "t95"]
 
 REPORT_FILE = "report.md"
 TABLE_FILE = "table.csv"
@@ -35,14 +37,6 @@ QUEUE_FIGURE = "queue_over_time.png"
 VOLUME = "pcu_per_lane_h"
 QUEUE_SAMPLE_NS = NS_PER_S  # as logs.metrics: the queue is sampled each simulated second
 CONFIG_FIELDS = frozenset(f.name for f in msgspec.structs.fields(RunConfig))
-# Student's t, two-sided 95 %, by degrees of freedom; beyond the table the normal 1.96.
-_T95 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179,
-        2.160, 2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064,
-        2.060, 2.056, 2.052, 2.048, 2.045, 2.042)
-
-
-class ReportError(Exception):
-    """The directory holds no sweep results (or they are unreadable)."""
 
 
 @dataclass(frozen=True)
@@ -86,14 +80,6 @@ FIGURES = (
 ENTERED = MetricFigure("departed", "", "Vehicles entered", "per segment")
 NEVER_ENTERED = MetricFigure("never_entered", "", "Never entered", "per segment")
 COLUMNS = (*FIGURES, ENTERED, NEVER_ENTERED)
-_LEGEND_INSIDE_CHARS = 30  # longer series labels go below the axes
-
-
-def t95(n: int) -> float:
-    """The two-sided 95 % quantile of Student's t for a mean over n samples."""
-    if n < 2:
-        return math.nan
-    return _T95[n - 2] if n - 2 < len(_T95) else 1.96
 
 
 # -- the table ---------------------------------------------------------------------
@@ -152,16 +138,6 @@ def _value_label(value: object) -> str:
     return str(value)
 
 
-def _legend(ax: Any) -> None:
-    """Inside the axes; below them when the labels are long (they would hide the lines)."""
-    labels = ax.get_legend_handles_labels()[1]
-    if max((len(label) for label in labels), default=0) > _LEGEND_INSIDE_CHARS:
-        ax.legend(fontsize="small", loc="upper center", bbox_to_anchor=(0.5, -0.16),
-                  frameon=False)
-    else:
-        ax.legend()
-
-
 def aggregate(table: pd.DataFrame) -> pd.DataFrame:
     """Per series and volume: for each figure's metric its mean over seeds, the half-width
     of its 95 % confidence interval and the number of seeds it is over."""
@@ -185,15 +161,6 @@ def aggregate(table: pd.DataFrame) -> pd.DataFrame:
 
 # -- figures -----------------------------------------------------------------------
 
-def _pyplot():  # type: ignore[no-untyped-def]
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
 def figure_title(fig: MetricFigure, agg: pd.DataFrame) -> str:
     """The title says what the bars are: no interval where no cell has two seeds."""
     seeds = agg[f"{fig.column}_n"].max() if f"{fig.column}_n" in agg.columns else 0
@@ -202,7 +169,7 @@ def figure_title(fig: MetricFigure, agg: pd.DataFrame) -> str:
 
 
 def plot_metric(agg: pd.DataFrame, series: list[str], fig: MetricFigure, path: Path) -> None:
-    plt = _pyplot()
+    plt = pyplot()
     figure, ax = plt.subplots(figsize=(6.0, 4.0))
     drawn = False
     for key, group in agg.groupby(series, dropna=False, sort=True):
@@ -222,7 +189,7 @@ def plot_metric(agg: pd.DataFrame, series: list[str], fig: MetricFigure, path: P
         ax.text(0.5, 0.5, "no values (e.g. no EV in these runs)", ha="center",
                 va="center", transform=ax.transAxes)
     else:
-        _legend(ax)
+        legend(ax)
     ax.set_xlabel("traffic volume (pcu/lane/h)")
     ax.set_ylabel(f"{fig.title[:1].lower()}{fig.title[1:]} ({fig.unit})")  # keeps "EV"
     ax.set_title(figure_title(fig, agg))
@@ -296,7 +263,7 @@ class QueueFigure:
 
 def plot_queue_over_time(sweep_dir: Path, table: pd.DataFrame, path: Path) -> QueueFigure:
     """Queue against time per series (mean over seeds, 95 % band); the runs it drew."""
-    plt = _pyplot()
+    plt = pyplot()
     series = series_columns(table)
     runs = table.drop_duplicates("run_name")
     figure, ax = plt.subplots(figsize=(8.0, 4.0))
@@ -338,7 +305,7 @@ def plot_queue_over_time(sweep_dir: Path, table: pd.DataFrame, path: Path) -> Qu
     else:
         ax.set_xlabel("simulated time (s); the runs' segment volumes differ (see the legend)")
     if done.drawn:
-        _legend(ax)
+        legend(ax)
     if boundaries is not None:
         start = 0.0
         for duration, volume in zip(boundaries.segments_s, boundaries.segments_pcu_per_lane_h,
@@ -406,8 +373,56 @@ def older_runs(table: pd.DataFrame) -> list[str]:
     return sorted(older)
 
 
-def make_report(sweep_dir: Path, out_dir: Path | None = None, timeseries: bool = True) -> Report:
-    """Figures, table.csv and report.md of the sweep in `sweep_dir` (into sweep_dir/report)."""
+def load_runs(sweep_dir: Path) -> pd.DataFrame | None:
+    """The sweep's runs table (one row per run), or None when it has none (older)."""
+    parquet, csv = sweep_dir / RUNS_PARQUET, sweep_dir / RUNS_CSV
+    try:
+        if parquet.is_file():
+            return pd.read_parquet(parquet)
+        if csv.is_file():
+            return pd.read_csv(csv)
+    except (OSError, ValueError) as exc:
+        raise ReportError(f"cannot read the runs table in {sweep_dir}: {exc}") from None
+    return None
+
+
+def _study_sections(sweep_dir: Path, out_dir: Path, x: str | None,
+                    figures: list[Path]) -> list[str]:
+    """The study's part of report.md (and its figures, added to `figures`)."""
+    from sim.studies.study import STUDY_METRICS, plot_against, study_report
+
+    runs = load_runs(sweep_dir)
+    if runs is None:
+        if x is not None:
+            raise ReportError(f"--x needs the runs table ({RUNS_PARQUET}), which sweeps make "
+                              "since it was added: run the sweep again (it skips what is done)")
+        return []
+    text: list[str] = []
+    if "case_family" in runs.columns:
+        made, lines = study_report(runs, out_dir)
+        figures.extend(made)
+        text += lines
+    if x is not None:
+        if x not in runs.columns:
+            raise ReportError(f"--x {x}: no such column in the runs table; sweep fields: "
+                              + ", ".join(c for c in runs.columns if is_config_column(c)
+                                          and runs[c].nunique() > 1))
+        text += [f"## Against {x}", ""]
+        for metric in STUDY_METRICS:
+            path = out_dir / f"against_{metric.column}.png"
+            if plot_against(runs, x, metric, path,
+                            f"{metric.title} against {x} (mean, 95 % CI over seeds)"):
+                figures.append(path)
+                text.append(f"![{path.stem}]({path.name})")
+        text.append("")
+    return text
+
+
+def make_report(sweep_dir: Path, out_dir: Path | None = None, timeseries: bool = True,
+                x: str | None = None) -> Report:
+    """Figures, table.csv and report.md of the sweep in `sweep_dir` (into sweep_dir/report);
+    a study's (cases) figures against each family's intensity and where it breaks; with
+    `x`, every whole-run metric against that field too."""
     table = load_results(sweep_dir)
     out_dir = out_dir if out_dir is not None else sweep_dir / "report"
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -461,6 +476,7 @@ def make_report(sweep_dir: Path, out_dir: Path | None = None, timeseries: bool =
                      f"there): "
                      f"{', '.join(queue.cut_off)}.", ""]
     text += [f"![{p.stem}]({p.name})" for p in figures] + [""]
+    text += _study_sections(sweep_dir, out_dir, x, figures)
     markdown = out_dir / REPORT_FILE
     markdown.write_text("\n".join(text))
     return Report(out_dir, tuple(figures), markdown, agg, queue, tuple(older))

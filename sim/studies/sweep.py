@@ -54,6 +54,8 @@ __all__ = ["LOG_DIR", "PlannedRun", "RunOutcome", "SweepError", "Workers", "defa
 
 RESULTS_PARQUET = "results.parquet"
 RESULTS_CSV = "results.csv"
+RUNS_PARQUET = "runs.parquet"  # one row per run: the whole run's figures and its config
+RUNS_CSV = "runs.csv"
 BACKENDS = ("local", "ray")  # where the worker processes run: this machine, or Ray tasks
 _SWEEP_KEYS = {"name", "description", "base", "grid", "cases"}
 _CASE_KEYS = {"name", "family", "intensity", "set"}
@@ -383,6 +385,7 @@ def run_sweep(
     outcomes.sort(key=lambda o: order[o.run.name])
     results = collect(out_dir, runs)
     write_results(results, out_dir)
+    write_run_table(collect(out_dir, runs, per_run=True), out_dir)
     return SweepResult(out_dir, tuple(outcomes), results)
 
 
@@ -408,13 +411,25 @@ def result_rows(run: PlannedRun, summary: dict) -> list[dict[str, Any]]:
     return rows
 
 
-def collect(out_dir: Path, runs: Sequence[PlannedRun]) -> pd.DataFrame:
-    """The results of the finished runs of the sweep, in plan order."""
+def run_row(run: PlannedRun, summary: dict) -> dict[str, Any]:
+    """One row of the whole run's figures, then the run's config (and case)."""
+    config = {key: _cell(value) for key, value in flatten(run.cfg.to_dict())}
+    config |= {key: run.point[key] for key in CASE_COLUMNS if key in run.point}
+    row: dict[str, Any] = {"run_name": run.name}
+    row |= {key: value for key, value in summary.items()
+            if not isinstance(value, dict | list) and key != "run_name"}
+    clash = set(row) & set(config)
+    return row | {(f"config.{k}" if k in clash else k): v for k, v in config.items()}
+
+
+def collect(out_dir: Path, runs: Sequence[PlannedRun], per_run: bool = False) -> pd.DataFrame:
+    """The results of the finished runs of the sweep, in plan order: a row per run and
+    segment, or (per_run) per run."""
     rows: list[dict[str, Any]] = []
     for run in runs:
         summary = finished_summary(out_dir, run)
         if summary is not None:
-            rows.extend(result_rows(run, summary))
+            rows.extend([run_row(run, summary)] if per_run else result_rows(run, summary))
     table = pd.DataFrame(rows)
     for column in table.columns:  # a metric that is null in some rows is still a number
         values = table[column]
@@ -440,5 +455,11 @@ def write_results(results: pd.DataFrame, out_dir: Path) -> None:
     """results.parquet and results.csv, each written to a temp file, then renamed."""
     _atomic(out_dir / RESULTS_PARQUET, lambda p: results.to_parquet(p, index=False))
     _atomic(out_dir / RESULTS_CSV, lambda p: results.to_csv(p, index=False))
+
+
+def write_run_table(runs: pd.DataFrame, out_dir: Path) -> None:
+    """runs.parquet and runs.csv: the whole runs' figures, a row each."""
+    _atomic(out_dir / RUNS_PARQUET, lambda p: runs.to_parquet(p, index=False))
+    _atomic(out_dir / RUNS_CSV, lambda p: runs.to_csv(p, index=False))
 
 

@@ -1,0 +1,178 @@
+"""A study's report: whole-run figures against any swept field, and where each controller
+breaks.
+
+A study is a sweep with [[cases]] (sim.studies.sweep): each case has a family (say
+"iid loss") and an intensity in it. Its runs table (runs.parquet: one row per run) gives,
+per family, each metric against the intensity, one line per controller with the mean
+over seeds and its 95 % interval (Student's t), the clean runs (the family's intensity
+0, or the case of family "clean") at intensity 0 of every family; and the "where it
+breaks" table: per controller and family, the first intensity at which a collision
+appears (in any seed), and the first at which the throughput (mean over seeds) falls
+below BREAK_THROUGHPUT of the clean runs'. `plot_against` draws a metric against any
+column for any sweep (`vtl report --x FIELD`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from sim.studies.common import ReportError, legend, pyplot, t95
+
+BREAK_THROUGHPUT = 0.9  # below this share of the clean channel's throughput: broken
+CLEAN = "clean"
+
+
+@dataclass(frozen=True)
+class Metric:
+    column: str
+    title: str
+    unit: str
+
+
+STUDY_METRICS = (
+    Metric("throughput_pcu_ln_h", "Throughput", "pcu/lane/h"),
+    Metric("mean_total_delay_s_nonev", "Total delay of non-EVs", "s"),
+    Metric("mean_wait_s_ev", "Waiting time of EVs", "s"),
+    Metric("collisions", "Collisions", "per run"),
+    Metric("failsafe_stops", "Fail-safe stops", "per run"),
+    Metric("pdr", "Packet delivery ratio", "share"),
+    Metric("latency_p99_ms", "Latency, 99th percentile", "ms"),
+    Metric("aoi_p99_ms", "Age of information at the ITC, 99th pct.", "ms"),
+    Metric("min_pet_s", "Smallest post-encroachment time", "s"),
+    Metric("hard_brakes", "Hard-braking events", "per run"),
+)
+
+
+def mean_ci(values: Sequence[float]) -> tuple[float, float, int]:
+    """Mean, the half-width of its 95 % interval (nan with one value), and the count."""
+    v = np.asarray([x for x in values if x is not None and not math.isnan(x)], dtype=float)
+    n = len(v)
+    if n == 0:
+        return math.nan, math.nan, 0
+    return float(v.mean()), (t95(n) * float(v.std(ddof=1)) / math.sqrt(n) if n >= 2
+                             else math.nan), n
+
+
+def family_table(runs: pd.DataFrame, family: str) -> pd.DataFrame:
+    """The runs of one family with the clean runs at intensity 0 (where the family has no
+    case of its own at 0)."""
+    own = runs[runs["case_family"] == family]
+    if (own["case_intensity"] == 0).any():
+        return own
+    clean = runs[runs["case_family"] == CLEAN].copy()
+    clean["case_intensity"] = 0.0
+    return pd.concat([clean, own], ignore_index=True)
+
+
+def plot_against(table: pd.DataFrame, x: str, metric: Metric, path: Path, title: str,
+                 lines: str = "controller", xlabel: str | None = None) -> bool:
+    """metric against x, a line per value of `lines`, mean and 95 % interval over the rows
+    of each (x, line); False when there is nothing to draw."""
+    if metric.column not in table.columns or x not in table.columns:
+        return False
+    plt = pyplot()
+    figure, ax = plt.subplots(figsize=(6.0, 4.0))
+    drawn = False
+    for line, group in table.groupby(lines, dropna=False, sort=True):
+        points = []
+        for xv, cell in group.groupby(x, dropna=True, sort=True):
+            mean, ci, n = mean_ci(cell[metric.column].tolist())
+            if n:
+                points.append((float(xv), mean, ci))
+        if not points:
+            continue
+        xs, means, cis = (np.array(p) for p in zip(*points, strict=True))
+        below = np.minimum(np.nan_to_num(cis), np.maximum(means, 0.0))
+        ax.errorbar(xs, means, yerr=[below, np.nan_to_num(cis)], marker="o", capsize=3,
+                    label=str(line))
+        drawn = True
+    if not drawn:
+        plt.close(figure)
+        return False
+    legend(ax)
+    ax.set_xlabel(xlabel or x)
+    ax.set_ylabel(f"{metric.title} ({metric.unit})")
+    ax.set_title(title, fontsize="medium")
+    ax.grid(True, alpha=0.3)
+    figure.tight_layout()
+    figure.savefig(path, dpi=110, bbox_inches="tight")
+    plt.close(figure)
+    return True
+
+
+@dataclass(frozen=True)
+class Break:
+    controller: str
+    family: str
+    first_collision: float | None  # the lowest intensity with a collision in any seed
+    first_throughput_drop: float | None  # ... with throughput below BREAK_THROUGHPUT x clean
+    clean_throughput: float
+    worst_min_pet_s: float | None  # the smallest PET over the family's runs
+
+
+def where_it_breaks(runs: pd.DataFrame) -> list[Break]:
+    """Per controller and family (not the clean one): where it breaks, if it does."""
+    out = []
+    for family in sorted(f for f in runs["case_family"].dropna().unique() if f != CLEAN):
+        table = family_table(runs, family)
+        for controller, group in table.groupby("controller", sort=True):
+            clean = mean_ci(group[group["case_intensity"] == 0][
+                "throughput_pcu_ln_h"].tolist())[0]
+            first_collision = first_drop = None
+            for intensity, cell in group.groupby("case_intensity", sort=True):
+                if first_collision is None and (cell["collisions"].fillna(0) > 0).any():
+                    first_collision = float(intensity)
+                throughput = mean_ci(cell["throughput_pcu_ln_h"].tolist())[0]
+                if first_drop is None and throughput < BREAK_THROUGHPUT * clean:
+                    first_drop = float(intensity)
+            pets = (group["min_pet_s"].dropna().tolist() if "min_pet_s" in group.columns
+                    else [])
+            out.append(Break(str(controller), str(family), first_collision, first_drop, clean,
+                             min(pets) if pets else None))
+    return out
+
+
+def breaks_markdown(breaks: list[Break]) -> str:
+    head = ["family", "controller", "throughput clean (pcu/lane/h)", "first collisions at",
+            f"throughput < {BREAK_THROUGHPUT:.0%} of clean at", "smallest PET (s)"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+
+    def cell(value: float | None, never: str = "never") -> str:
+        return never if value is None else f"{value:g}"
+
+    for b in breaks:
+        lines.append("| " + " | ".join([
+            b.family, b.controller, f"{b.clean_throughput:.1f}", cell(b.first_collision),
+            cell(b.first_throughput_drop), cell(b.worst_min_pet_s, "-")]) + " |")
+    return "\n".join(lines)
+
+
+def study_report(runs: pd.DataFrame, out_dir: Path) -> tuple[list[Path], list[str]]:
+    """The study's figures (a metric against each family's intensity) and its markdown."""
+    if "case_family" not in runs.columns:
+        raise ReportError("not a study: the runs have no cases ([[cases]] in the sweep file)")
+    figures = []
+    families = sorted(f for f in runs["case_family"].dropna().unique() if f != CLEAN)
+    for i, family in enumerate(families):
+        table = family_table(runs, family)
+        for metric in STUDY_METRICS:
+            path = out_dir / f"study_{i}_{metric.column}.png"
+            if plot_against(table, "case_intensity", metric, path,
+                            f"{metric.title}: {family} (mean, 95 % CI over seeds)",
+                            xlabel=family):
+                figures.append(path)
+    breaks = where_it_breaks(runs)
+    text = ["## Where it breaks", "",
+            f"Per controller and fault family: the lowest intensity at which a collision "
+            f"appears in any seed, and the lowest at which the throughput (mean over seeds) "
+            f"falls below {BREAK_THROUGHPUT:.0%} of the clean runs'; the smallest "
+            "post-encroachment time over the family's runs (docs/metrics.md).", "",
+            breaks_markdown(breaks), ""]
+    text += [f"![{p.stem}]({p.name})" for p in figures] + [""]
+    return figures, text
