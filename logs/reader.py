@@ -46,10 +46,12 @@ class RunLog:
 
 
 def iter_records(path: Path, log: RunLog | None = None,
-                 ) -> Iterator[tuple[str, msgspec.Struct, int]]:
-    """(topic, record, log_time_ns) in file order (the order they were written)."""
+                 only: set[str] | None = None) -> Iterator[tuple[str, msgspec.Struct, int]]:
+    """(topic, record, log_time_ns) in file order (the order they were written); with
+    `only`, of those topics alone (the others are not even decoded)."""
     log = log if log is not None else RunLog(path)
-    decoders = {topic: msgspec.json.Decoder(t) for topic, t in TOPICS.items()}
+    decoders = {topic: msgspec.json.Decoder(t) for topic, t in TOPICS.items()
+                if only is None or topic in only or topic == "/run/progress"}
     topics: dict[int, str] = {}
     if path.is_dir():
         inside = sorted(path.glob("run.mcap")) or sorted(path.glob("*/run.mcap"))

@@ -196,6 +196,25 @@ def _add_replay_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("replay", help="work with a recorded run.mcap",
                        description="Work with a recorded run.mcap.")
     rsub = p.add_subparsers(dest="replay_command", required=True, metavar="COMMAND")
+    r = rsub.add_parser(
+        "redrive", help="re-drive one agent from the log and diff what it does",
+        description="Rebuild an agent (the ITC, or a vehicle's) as its host built it, from "
+                    "the log's configuration (changed by --set) and map; step it open loop "
+                    "with what the log says it was given (its inbox in the medium's order, "
+                    "its own ground truth, its clock, its pauses and restarts); and compare "
+                    "what it sends, commands and logs with what the log recorded, field by "
+                    "field. Says 'identical' or the first divergence and the count of all. "
+                    "A regression check of a controller against logs of an older version, "
+                    "or 'what would it have decided with this parameter' on the same inputs.",
+        epilog="exit status: 0 identical, 1 diverged, 2 an error")
+    r.add_argument("file", type=Path, metavar="FILE.mcap")
+    r.add_argument("--agent", default="itc", metavar="ID",
+                   help="the agent to re-drive: itc (default) or a vehicle id, e.g. v0042")
+    r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="sets",
+                   help="change the agent's config, e.g. itc.fixed.green_s=20 (repeatable)")
+    r.add_argument("--ignore-fields", default="", metavar="F1,F2",
+                   help="fields to leave out of the comparison, e.g. send_t_ns,revision")
+    r.add_argument("--json", action="store_true", help="print the result as JSON")
     m = rsub.add_parser("metrics", help="recompute the summary from the log alone",
                         description="Recompute the run's summary from the MCAP log alone and "
                                     "print it; it equals the run's summary.json.")
@@ -428,6 +447,8 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     from logs.ev_trips import trip_dict
     from logs.replay import ev_trips_from_log, metrics_from_log
 
+    if args.replay_command == "redrive":
+        return _cmd_replay_redrive(args)
     if args.replay_command == "foxglove":
         return _cmd_replay_foxglove(args)
     if args.replay_command == "plot":
@@ -451,6 +472,31 @@ def _warn_if_partial(path: Path, log: RunLog) -> None:
     elif not log.ended:
         print(f"warning: the run in {path} did not end (it was interrupted or aborted, "
               "or its process died); the figures cover what is there", file=sys.stderr)
+
+
+def _cmd_replay_redrive(args: argparse.Namespace) -> int:
+    from sim.pipeline.redrive import RedriveError, redrive
+
+    ignore = [f for f in args.ignore_fields.split(",") if f]
+    try:
+        result = redrive(args.file, args.agent, args.sets, ignore)
+    except RedriveError as exc:
+        print(f"vtl: error: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(result.to_dict(), indent=2, default=str))
+    elif result.identical:
+        print(f"identical: {result.agent} re-driven over {result.steps} steps, "
+              f"{result.outputs} outputs compared, in {result.wall_s:.1f} s")
+    else:
+        d = result.first
+        assert d is not None
+        print(f"diverged: {result.divergences} differences in {result.outputs} outputs of "
+              f"{result.agent} over {result.steps} steps ({result.wall_s:.1f} s); the first "
+              f"at step {d.k} (t = {d.t_s:g} s), {d.what} {d.index}, field "
+              f"{d.field or '(the whole output: missing on one side)'}: recorded "
+              f"{json.dumps(d.recorded, default=str)}, now {json.dumps(d.new, default=str)}")
+    return 0 if result.identical else 1
 
 
 def _cmd_replay_foxglove(args: argparse.Namespace) -> int:

@@ -64,6 +64,20 @@ def smoke_run(tmp_path_factory: pytest.TempPathFactory) -> Callable[..., CliRun]
 
 
 @pytest.fixture(scope="session")
+def shared_run(smoke_run: Callable[..., CliRun]) -> Callable[..., CliRun]:
+    """Like smoke_run, but one run per set of arguments for the whole session: for tests
+    that only read a run (never for a test of determinism, which needs a fresh one)."""
+    made: dict[tuple[str, ...], CliRun] = {}
+
+    def get(*args: str) -> CliRun:
+        if args not in made:
+            made[args] = smoke_run(*args)
+        return made[args]
+
+    return get
+
+
+@pytest.fixture(scope="session")
 def reference(smoke_run: Callable[..., CliRun]) -> CliRun:
     """The reference: smoke profile, seed 1, in one process."""
     return smoke_run("--seed", "1")

@@ -13,15 +13,15 @@ pytestmark = pytest.mark.slow
 
 
 @pytest.mark.parametrize("controller", ["fixed", "etlsa", "actuated"])
-def test_no_collisions(controller: str, smoke_run: Callable[..., CliRun]) -> None:
-    run = smoke_run("--controller", controller)
+def test_no_collisions(controller: str, shared_run: Callable[..., CliRun]) -> None:
+    run = shared_run("--controller", controller)
     assert run.summary["controller"] == controller
     assert run.summary["departed"] > 0
     assert run.summary["collisions"] == 0
 
 
-def test_actuated_leaves_the_network_alone(smoke_run: Callable[..., CliRun]) -> None:
-    run = smoke_run("--controller", "actuated")
+def test_actuated_leaves_the_network_alone(shared_run: Callable[..., CliRun]) -> None:
+    run = shared_run("--controller", "actuated")
     assert (run.run_dir / "actuated.add.xml").is_file()
     assert run.summary["frames_sent"] > 0  # beacons still fly; the ITC sends nothing
 
