@@ -54,6 +54,7 @@ import msgspec
 from comms.units import NS_PER_S, s_to_ns
 from logs import records as r
 from logs.link import Link
+from logs.safety import Safety
 
 HALT_SPEED_MPS = 0.1  # SUMO's waiting-time threshold
 QUEUE_SAMPLE_NS = NS_PER_S  # the queue is sampled once per simulated second
@@ -136,11 +137,13 @@ class Metrics:
         self._waiting_to_enter: int | None = None  # at the latest step (None: not recorded)
         self._not_entered: r.NotEntered | None = None  # recorded at the run's end
         self.link = Link()  # the radio's measures (logs.link)
+        self.safety = Safety()  # from ground truth (logs.safety)
 
     # -- the sink ---------------------------------------------------------------
     def __call__(self, topic: str, record: msgspec.Struct, t_ns: int) -> None:
         self._t_ns = max(self._t_ns, t_ns)
         self.link(topic, record, t_ns)
+        self.safety(topic, record, t_ns)
         handler = getattr(self, "_on_" + type(record).__name__, None)
         if handler is not None:
             handler(record, t_ns)
@@ -317,6 +320,9 @@ class Metrics:
                                     self._wall_s.get(r.RUN_ENDED))
         link_run, link_segments = self.link.figures()
         out |= link_run
+        safety_run, safety_segments = self.safety.summary(self._segment_end_ns)
+        pet_by_zone = safety_run.pop("pet_by_zone")
+        out |= safety_run
         # Throughput is over the profile's window: crossings in the drain do not count.
         in_window_pcu = sum(b.crossed_pcu for b in segments_b)
         lane_hours = setup.inbound_lanes * min(profile_s, covered_s) / 3600.0
@@ -333,7 +339,8 @@ class Metrics:
             reached = covered_s >= start_s  # its first step is at its start
             start_s += duration_s
             seg = {"segment": i, "pcu_per_lane_h": setup.segments_pcu_per_lane_h[i]}
-            part = self._bucket_summary(bucket, seen_s, seen_s, seg_wall) | link_segments[i]
+            part = (self._bucket_summary(bucket, seen_s, seen_s, seg_wall) | link_segments[i]
+                    | {k: v for k, v in safety_segments[i].items() if k != "segment"})
             if not reached:  # nothing is known of it, not zero
                 part = dict.fromkeys(part)
             seg |= part
@@ -342,6 +349,7 @@ class Metrics:
         out["unfinished"] = out["departed"] - out["arrived"]
         out["waiting_to_enter_at_end"] = self._waiting_to_enter
         out["link"] = self.link.details()
+        out["pet_by_zone"] = pet_by_zone
         out["radio"] = {
             "by_type": {k: dict(sorted(v.items())) for k, v in sorted(self._by_type.items())},
             "dropped_by_reason": dict(sorted(self._drop_reasons.items())),
