@@ -404,7 +404,7 @@ def result_rows(run: PlannedRun, summary: dict) -> list[dict[str, Any]]:
     rows = []
     for seg in summary["segments"]:
         row: dict[str, Any] = {"run_name": run.name}
-        row |= {key: value for key, value in seg.items() if not isinstance(value, dict)}
+        row |= {key: value for key, value in seg.items() if not isinstance(value, dict | list)}
         clash = set(row) & set(config)
         row |= {(f"config.{k}" if k in clash else k): v for k, v in config.items()}
         rows.append(row)
