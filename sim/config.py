@@ -22,9 +22,10 @@ from agents.vehicle import VehicleAgentConfig
 from comms.channel import ChannelConfig
 from comms.fault_profile import FAULT_KINDS, AnyFault, fault_names
 from comms.kinematics import VehicleLimits, fleet_limits
-from comms.quantities import NonNegative, NonNegativeInt, Positive
+from comms.quantities import NonNegative, NonNegativeInt, Positive, Probability
 from comms.units import s_to_ns
 from itc.config import ItcConfig
+from logs.foxglove_topics import DEFAULT_FRAMES_SHARE
 from sim.controllers import controller_names
 from sim.profiles import PROFILES, VolumeProfile, get_profile, with_volumes
 from sim.sumo.actuated import ActuatedConfig
@@ -64,6 +65,17 @@ class SumoConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_field
     # 0 counts only physical overlap as a collision (SUMO's default also counts minGap breaches).
     collision_mingap_factor: NonNegative = 0.0
     actuated: ActuatedConfig = ActuatedConfig()  # SUMO's program for controller `actuated`
+
+
+class RecordConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """What a run writes beside its run.mcap; never what it measures (not in the run's
+    name). The log itself is always written whole."""
+
+    # scene.mcap in the run's directory: the run as a Foxglove scene, written as it goes
+    # (what `vtl replay foxglove` derives from run.mcap; docs/replay.md)
+    foxglove: bool = False
+    # the share of frames the scene draws as arrows from sender to receiver
+    frames_share: Probability = DEFAULT_FRAMES_SHARE
 
 
 # The driver model of every vehicle type (demand.car and demand.ev) that the fleet
@@ -114,6 +126,7 @@ class RunConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     # `fault_profile` names (read when the config is resolved; its faults come first).
     fault_profile: str = ""
     faults: tuple[AnyFault, ...] = ()
+    record: RecordConfig = RecordConfig()
 
     def __post_init__(self) -> None:
         if self.controller not in controller_names():
@@ -187,7 +200,8 @@ class RunConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
         """A short digest of everything that can change the results (not the layout)."""
         data = self.to_dict()
         for where in ("layout", "vehicle_hosts", "host_timeout_s", "listen", "external_hosts",
-                      "external_timeout_s", "fault_profile"):  # the faults themselves count
+                      "external_timeout_s", "fault_profile",  # the faults themselves count
+                      "record"):
             data.pop(where)
         if not self.faults:
             data.pop("faults")  # runs named before fault profiles keep their names

@@ -190,6 +190,14 @@ def _add_config_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--external-host", action="append", metavar="NAME", dest="external_hosts",
                    help="a host of the run that it does not start but waits for on --listen: "
                         "itc, or vehicles (repeatable; examples/ has one)")
+    p.add_argument("--live", nargs="?", const=f"{LIVE_HOST}:{LIVE_PORT}", metavar="[HOST:]PORT",
+                   help="serve the run to Foxglove as it goes, over its WebSocket protocol "
+                        f"(default {LIVE_HOST}:{LIVE_PORT}; open Foxglove, Open connection, "
+                        "Foxglove WebSocket, with docs/foxglove-layout.json); "
+                        "record.foxglove=true writes the same scene to scene.mcap")
+    p.add_argument("--pace", type=float, metavar="RTF",
+                   help="run at most RTF simulated seconds per wall-clock second (1: real "
+                        "time), to watch it --live; default: as fast as it goes")
 
 
 def _add_replay_parser(sub: argparse._SubParsersAction) -> None:
@@ -423,23 +431,42 @@ def _note(message: str) -> None:
     print(f"vtl: note: {message}", file=sys.stderr, flush=True)
 
 
+LIVE_HOST, LIVE_PORT = "127.0.0.1", 8765  # Foxglove's usual WebSocket port
+
+
+def _live_address(value: str) -> tuple[str, int]:
+    """--live's [HOST:]PORT."""
+    host, _, port = value.rpartition(":")
+    try:
+        number = int(port)
+    except ValueError:
+        number = -1
+    if not 0 < number < 65536:
+        raise ConfigError(f"--live {value}: give [HOST:]PORT, e.g. {LIVE_HOST}:{LIVE_PORT}")
+    return host or LIVE_HOST, number
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     from sim.pipeline.run import run
 
     cfg = resolve_config(args.config, _overrides(args))
     writable_dir(args.out)
+    live = _live_address(args.live) if args.live else None
+    if args.pace is not None and not args.pace > 0:
+        raise ConfigError(f"--pace must be > 0 (simulated s per wall-clock s), got {args.pace}")
     if not args.quiet:
         print(f"vtl run {cfg.run_name()}: {settings_line(cfg.to_dict())}", file=sys.stderr,
               flush=True)
     progress = None if args.quiet else _Progress()
     try:
-        result = run(cfg, args.out, progress, _note)
+        result = run(cfg, args.out, progress, _note, live, args.pace)
     finally:
         if progress is not None:
             progress.close()
     print(json.dumps(result.summary, indent=2) if args.json else summary_table(result.summary))
     if not args.json:
-        print(f"wrote {result.out_dir}/ (run.mcap, summary.json, network and routes)")
+        scene = " scene.mcap," if cfg.record.foxglove else ""
+        print(f"wrote {result.out_dir}/ (run.mcap,{scene} summary.json, network and routes)")
     return 0
 
 

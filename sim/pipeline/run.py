@@ -22,6 +22,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import msgspec
 
@@ -47,11 +48,15 @@ from sim.sumo.driver import SumoDriver
 from sim.sumo.files import ScenarioFiles, prepare_scenario
 from sim.sumo.network import lane_shapes
 
+if TYPE_CHECKING:
+    from logs.foxglove_output import LiveScene, SceneRecording
+
 log = logging.getLogger(__name__)
 
 READY_TIMEOUT_S = 60.0  # host processes import numpy, zenoh, ... before they answer
 SUMMARY_FILE = "summary.json"
 MCAP_FILE = "run.mcap"
+SCENE_FILE = "scene.mcap"  # record.foxglove: the run as a Foxglove scene
 
 
 @dataclass(frozen=True)
@@ -107,10 +112,18 @@ class Run:
         out_root: Path,
         progress: Callable[[ProgressInfo], None] | None = None,
         notify: Callable[[str], None] | None = None,
+        live: tuple[str, int] | None = None,
+        pace: float | None = None,
     ) -> None:
         """notify: told what a user should know before the run (a light installed on their
-        network, a zone longer than an arm, hosts waited for); default: logged."""
+        network, a zone longer than an arm, hosts waited for); default: logged.
+        live: (host, port) to serve the run to Foxglove on as it goes (logs.foxglove_output).
+        pace: at most this many simulated seconds per wall-clock second (None: flat out)."""
+        if pace is not None and not pace > 0:
+            raise ConfigError(f"pace must be > 0 (simulated s per wall-clock s), got {pace}")
         self.cfg = cfg
+        self.live = live
+        self.pace = pace
         self.notify = notify
         self.name = cfg.run_name()
         self.out_dir = out_root / self.name
@@ -121,6 +134,7 @@ class Run:
         self.progress = progress
         self.profile = cfg.volume_profile()  # the routes file's own, once it is read
         self.metrics = Metrics()
+        self._scenes: list[SceneRecording | LiveScene] = []  # Foxglove outputs, if asked
         self.hosts: ThreadHosts | ProcessHosts | None = None  # set once the hosts are started
         self.t_ns = 0  # sim time of the last step taken
 
@@ -161,7 +175,8 @@ class Run:
         """The run's MCAP, with everything a reader needs to stand alone: what made it, its
         configuration, the scenario's files and the junction's map."""
         cfg = self.cfg
-        recorder = Recorder(self.out_dir / MCAP_FILE, sinks=(self.metrics,))
+        self._scenes = self._scene_sinks()
+        recorder = Recorder(self.out_dir / MCAP_FILE, sinks=(self.metrics, *self._scenes))
         recorder.metadata("log", {"format": str(rec.LOG_FORMAT)})
         recorder.metadata("run", {"name": self.name, "run_id": self.run_id,
                                   "seed": str(cfg.seed), "layout": cfg.layout})
@@ -177,6 +192,31 @@ class Run:
                             for (i, j), (a, b) in sorted(zones.items())],
             lanes=lane_shapes(files.net_file)), 0)
         return recorder
+
+    def _scene_sinks(self) -> list[SceneRecording | LiveScene]:
+        """record.foxglove's scene.mcap and --live's server (foxglove-sdk, loaded only
+        then)."""
+        if not (self.cfg.record.foxglove or self.live):
+            return []
+        from logs.foxglove_output import LiveScene, SceneRecording
+
+        share = self.cfg.record.frames_share
+        sinks: list[SceneRecording | LiveScene] = []
+        if self.cfg.record.foxglove:
+            sinks.append(SceneRecording(self.out_dir / SCENE_FILE, frames_share=share,
+                                        metadata={"run": self.name}))
+        if self.live:
+            host, port = self.live
+            try:
+                sinks.append(LiveScene(host, port, frames_share=share, name=self.name))
+            except Exception as exc:  # the SDK's own error: the port is taken, say
+                for sink in sinks:
+                    sink.close()
+                raise ConfigError(f"--live {host}:{port}: cannot serve Foxglove there "
+                                  f"({exc}); give another port") from None
+            self._notify(f"serving the run to Foxglove on ws://{host}:{port} (Open "
+                         "connection, Foxglove WebSocket; docs/replay.md)")
+        return sinks
 
     def _faults(self, files: ScenarioFiles) -> FaultEngine:
         """The fault profile's engine, its approach regions on the junction's lanes."""
@@ -261,6 +301,8 @@ class Run:
             if socket_path is not None:
                 socket_path.unlink(missing_ok=True)
             recorder.finish()  # a complete, readable file even when the run failed
+            for scene in self._scenes:
+                scene.close()
         return RunResult(self.out_dir, self._summary_from_file(), self.out_dir / MCAP_FILE)
 
     def _notify(self, message: str) -> None:
@@ -293,6 +335,8 @@ class Run:
                                t_ns)
                 next_segment += 1
             wall = self._wall(wall_start)
+            if self.pace is not None and (ahead_s := t_ns / NS_PER_S / self.pace - wall) > 0:
+                time.sleep(ahead_s)
             if self.progress and wall - last_report >= 1.0:
                 last_report = wall
                 self.progress(ProgressInfo(t_ns / NS_PER_S, end_ns / NS_PER_S,
@@ -313,5 +357,6 @@ class Run:
 
 def run(cfg: RunConfig, out_root: Path = Path("runs"),
         progress: Callable[[ProgressInfo], None] | None = None,
-        notify: Callable[[str], None] | None = None) -> RunResult:
-    return Run(cfg, out_root, progress, notify).execute()
+        notify: Callable[[str], None] | None = None, live: tuple[str, int] | None = None,
+        pace: float | None = None) -> RunResult:
+    return Run(cfg, out_root, progress, notify, live, pace).execute()

@@ -77,11 +77,13 @@ def test_other_volumes_name_the_run_and_leave_the_default_name_alone() -> None:
     data = default.to_dict()
     for key in ("layout", "vehicle_hosts", "host_timeout_s", "volumes_pcu_per_lane_h",
                 "listen", "external_hosts", "external_timeout_s", "end_s", "fault_profile",
-                "faults"):
+                "faults", "record"):
         data.pop(key)
     canonical = json.dumps(data, sort_keys=True).encode()
     assert default.digest() == hashlib.blake2b(canonical, digest_size=4).hexdigest()
     assert [s.pcu_per_lane_h for s in custom.volume_profile().segments][2] == 1000.0
+    # What a run writes beside its log is not what it measures: the name stays.
+    assert resolve_config(sets=["record.foxglove=true"]).digest() == default.digest()
 
 
 @pytest.mark.parametrize(("sets", "message"), [
