@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import base64
 import logging
+import time
 from collections import defaultdict
 from collections.abc import Callable, Iterable
 
@@ -59,6 +60,7 @@ class AgentHost:
         self._listens: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {}
         self._states: dict[str, VehicleState] = {}  # the vehicles' states of the last tick
         self._clock_offsets_ns: dict[str, int] = {}
+        self.busy_ns = {"decode": 0, "agents": 0, "encode": 0}  # summed by serve()
 
     @property
     def agents(self) -> dict[str, Agent]:
@@ -136,11 +138,21 @@ class AgentHost:
         return tuple(changed)
 
     def serve(self, clock: HostClock, first_tick_timeout_s: float) -> int:
-        """Answer ticks until the driver says stop; returns the number of steps served."""
+        """Answer ticks until the driver says stop; returns the number of steps served.
+        The CPU time of its agents' work and of encoding the answers (this thread's: in
+        one process the hosts and the driver share the interpreter) is summed in
+        `busy_ns` (vtl bench)."""
         steps = 0
+        busy = self.busy_ns
         for tick in clock.ticks(first_tick_timeout_s):
-            clock.answer(self.handle(tick))
+            start = time.thread_time_ns()
+            done = self.handle(tick)
+            handled = time.thread_time_ns()
+            clock.answer(done)
+            busy["agents"] += handled - start
+            busy["encode"] += time.thread_time_ns() - handled
             steps += 1
+        busy["decode"] = clock.decode_ns
         return steps
 
 

@@ -174,6 +174,7 @@ class HostClock:
         self.keys = keys
         self.host = host
         self.timeout_s = timeout_s
+        self.decode_ns = 0  # CPU time of this thread decoding ticks (vtl bench)
         self.rejected: Counter[str] = Counter()
         self._inbox: queue.SimpleQueue[bytes] = queue.SimpleQueue()
         self._sub = session.declare_subscriber(keys.clock(host), self._on_sample)
@@ -205,7 +206,9 @@ class HostClock:
                 if data is None:
                     continue
             try:
+                start = time.thread_time_ns()
                 tick = wire.decode_tick(data)
+                self.decode_ns += time.thread_time_ns() - start
             except msgspec.DecodeError as exc:
                 self.rejected["malformed"] += 1
                 log.warning("host %s dropped a malformed tick: %s", self.host, exc)

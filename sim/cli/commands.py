@@ -1,5 +1,5 @@
-"""The `vtl` command line: `vtl run`, `vtl replay metrics|evs|foxglove|plot`, `vtl sweep`,
-`vtl report`."""
+"""The `vtl` command line: `vtl run`, `vtl replay metrics|evs|foxglove|plot|redrive`,
+`vtl sweep`, `vtl report`, `vtl config`, `vtl bench`."""
 
 from __future__ import annotations
 
@@ -17,6 +17,8 @@ from comms.transport import HostFailure
 from logs.ev_trips import PLACES, EvTrip
 from logs.foxglove_topics import DEFAULT_FRAMES_SHARE, TOPICS
 from logs.reader import LogError, RunLog
+from sim.cli.bench import add_parser as add_bench_parser
+from sim.cli.bench import command as bench_command
 from sim.config import ConfigError, resolve_config
 from sim.controllers import controller_names
 from sim.profiles import PROFILES
@@ -382,6 +384,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_config_parser(sub)
     _add_sweep_parser(sub)
     _add_report_parser(sub)
+    add_bench_parser(sub)
     return parser
 
 
@@ -659,6 +662,8 @@ def _command(args: argparse.Namespace) -> int:
         return _cmd_sweep(args)
     if args.command == "report":
         return _cmd_report(args)
+    if args.command == "bench":
+        return bench_command(args)
     if args.command == "config":
         if args.faults:
             from comms.fault_profile import describe_kinds

@@ -30,7 +30,8 @@ from itc.config import ItcConfig
 from sim.config import ITC_HOST
 from sim.controllers import VehicleContext, controller_spec
 
-__all__ = ["ITC_HOST", "HostSpec", "ProcessHosts", "ThreadHosts", "build_host", "serve"]
+__all__ = ["ITC_HOST", "HostPerf", "HostSpec", "ProcessHosts", "ThreadHosts", "build_host",
+           "perf_path", "serve"]
 
 log = logging.getLogger(__name__)
 
@@ -67,13 +68,35 @@ def build_host(spec: HostSpec) -> AgentHost:
     return AgentHost(spec.name, make_agent=controller.vehicle_factory(ctx))
 
 
-def serve(spec: HostSpec, session: Session) -> int:
+class HostPerf(msgspec.Struct, frozen=True, kw_only=True):
+    """Where a host's time went (vtl bench): CPU time decoding ticks, in its agents,
+    encoding answers; its whole CPU time and peak memory when it is a process of its
+    own."""
+
+    host: str
+    steps: int
+    decode_s: float
+    agents_s: float
+    encode_s: float
+    cpu_s: float | None = None
+    peak_rss_mb: float | None = None
+
+
+def serve(spec: HostSpec, session: Session) -> HostPerf:
     host = build_host(spec)
     clock = HostClock(session, RunKeys(spec.run_id), spec.name, spec.timeout_s)
     try:
-        return host.serve(clock, FIRST_TICK_TIMEOUT_S)
+        steps = host.serve(clock, FIRST_TICK_TIMEOUT_S)
     finally:
         clock.close()
+    busy = host.busy_ns
+    return HostPerf(host=spec.name, steps=steps, decode_s=busy["decode"] / 1e9,
+                    agents_s=busy["agents"] / 1e9, encode_s=busy["encode"] / 1e9)
+
+
+def perf_path(spec_path: Path) -> Path:
+    """Where a host process leaves its HostPerf: beside its spec file."""
+    return spec_path.with_suffix(".perf.json")
 
 
 class ThreadHosts:
@@ -81,6 +104,7 @@ class ThreadHosts:
 
     def __init__(self, specs: list[HostSpec], session: Session) -> None:
         self._errors: dict[str, BaseException] = {}
+        self._perf: dict[str, HostPerf] = {}
         self._threads = [
             threading.Thread(target=self._run, args=(spec, session), name=f"host-{spec.name}",
                              daemon=True)
@@ -91,9 +115,13 @@ class ThreadHosts:
 
     def _run(self, spec: HostSpec, session: Session) -> None:
         try:
-            serve(spec, session)
+            self._perf[spec.name] = serve(spec, session)
         except BaseException as exc:  # reported to the driver by health_check
             self._errors[spec.name] = exc
+
+    def perf(self) -> list[HostPerf]:
+        """The hosts that ended, after join()."""
+        return [self._perf[name] for name in sorted(self._perf)]
 
     def health_check(self) -> str | None:
         for name, exc in sorted(self._errors.items()):
@@ -111,8 +139,11 @@ class ProcessHosts:
     def __init__(self, specs: list[HostSpec], out_dir: Path) -> None:
         self._procs: dict[str, subprocess.Popen[bytes]] = {}
         self._logs: dict[str, Path] = {}
+        self._specs: dict[str, Path] = {}
         for spec in specs:
             spec_path = out_dir / f"host-{spec.name}.json"
+            self._specs[spec.name] = spec_path
+            perf_path(spec_path).unlink(missing_ok=True)  # an older run's
             spec_path.write_bytes(msgspec.json.encode(spec))
             log_path = out_dir / f"host-{spec.name}.log"
             self._logs[spec.name] = log_path
@@ -147,3 +178,12 @@ class ProcessHosts:
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait()
+
+    def perf(self) -> list[HostPerf]:
+        """What the host processes that ended left (after join())."""
+        out = []
+        for name in sorted(self._specs):
+            path = perf_path(self._specs[name])
+            if path.is_file():
+                out.append(msgspec.json.decode(path.read_bytes(), type=HostPerf))
+        return out

@@ -40,7 +40,7 @@ from logs import records as rec
 from logs.metrics import Metrics, with_config
 from logs.recorder import Recorder
 from sim.config import ConfigError, RunConfig
-from sim.pipeline.hosts import ITC_HOST, HostSpec, ProcessHosts, ThreadHosts
+from sim.pipeline.hosts import ITC_HOST, HostPerf, HostSpec, ProcessHosts, ThreadHosts
 from sim.pipeline.record import StepRecorder
 from sim.pipeline.roster import FixedAgent, Roster
 from sim.pipeline.step import CoSimulation
@@ -68,10 +68,23 @@ class ProgressInfo:
 
 
 @dataclass
+class RunTimings:
+    """Where the run's wall time went (vtl bench); not part of its results."""
+
+    stages_s: dict[str, float]  # sim.pipeline.timing.STAGES
+    steps: int
+    vehicle_steps: int  # vehicles in the network, summed over the steps
+    sumo_s: float  # of the truth stage: SUMO's step
+    truth_read_s: float  # ... and the read of its truth
+    hosts: list[HostPerf]
+
+
+@dataclass
 class RunResult:
     out_dir: Path
     summary: dict
     mcap_path: Path
+    timings: RunTimings | None = None
 
 
 class RunAborted(RuntimeError):
@@ -257,6 +270,7 @@ class Run:
         session = None
         hosts: ThreadHosts | ProcessHosts | None = None
         transport: ZenohTransport | None = None
+        sim: CoSimulation | None = None
         wall_start = time.perf_counter()
         try:
             session = open_session(listen=(*own, *cfg.listen))
@@ -303,7 +317,13 @@ class Run:
             recorder.finish()  # a complete, readable file even when the run failed
             for scene in self._scenes:
                 scene.close()
-        return RunResult(self.out_dir, self._summary_from_file(), self.out_dir / MCAP_FILE)
+        timings = None
+        if sim is not None and hosts is not None:
+            timings = RunTimings(sim.times.seconds(), sim.times.steps, sim.times.vehicle_steps,
+                                 driver.sumo_ns / 1e9,
+                                 driver.read_ns / 1e9, hosts.perf())
+        return RunResult(self.out_dir, self._summary_from_file(), self.out_dir / MCAP_FILE,
+                         timings)
 
     def _notify(self, message: str) -> None:
         if self.notify is not None:

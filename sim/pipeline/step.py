@@ -30,6 +30,7 @@ from comms.medium import Medium, StepRadioLog
 from comms.transport import HostTransport
 from sim.pipeline.answers import Answers, collect_answers
 from sim.pipeline.roster import NodeFaults, Roster
+from sim.pipeline.timing import StageTimes
 from sim.pipeline.truth import StepTruth, TruthSource
 
 
@@ -68,11 +69,14 @@ class CoSimulation:
         self.light_hosts = light_hosts
         self.faults = faults if faults is not None and not faults.empty else None
         self.last: StepTruth | None = None  # the truth of the step last taken
+        self.times = StageTimes()  # where the wall time goes (vtl bench)
         self._transport_rejected: Counter[str] = Counter()
         for agent in roster.fixed:  # road-side units are on the air from the start
             air.join(agent.agent_id, agent.host, fixed_xy=agent.xy, station=agent.station)
 
     def step(self) -> StepRecord:
+        times = self.times
+        times.start()
         previous_ns = self.last.t_ns if self.last is not None else 0
         truth = self.truth.step()
         self.last = truth
@@ -81,20 +85,32 @@ class CoSimulation:
             self.air.join(vehicle_id, host, station=stations[vehicle_id])
         for vehicle_id in truth.arrived:
             self.air.leave(vehicle_id)
+        times.lap("truth")
         radio = StepRadioLog()
         due = self.air.due(truth.k, radio)
         nodes, transitions = self._node_faults(truth, previous_ns)
-        dones = self.transport.exchange(truth.k, self.roster.ticks(truth, due, nodes))
+        times.lap("air")
+        ticks = self.roster.ticks(truth, due, nodes)
+        times.lap("ticks")
+        dones = self.transport.exchange(truth.k, ticks)
+        times.lap("hosts")
         answers = collect_answers(dones, self.roster, self.light_hosts)
+        times.lap("answers")
         positions = truth.positions()
         self._to_air(truth.k, answers, positions, radio, None)
+        times.lap("transmit")
         self._react(truth, answers, positions, radio, nodes)
+        times.lap("events")
         self.truth.apply(answers.all_commands)
         self.roster.forget(truth.arrived)
+        times.lap("actuation")
         record = StepRecord(truth, answers, radio, self._new_transport_rejections(),
                             transitions)
         if self.sink is not None:
             self.sink(record)
+        times.lap("record")
+        times.steps += 1
+        times.vehicle_steps += len(truth.states)
         return record
 
     def _to_air(self, k: int, answers: Answers, positions: dict[str, tuple[float, float]],

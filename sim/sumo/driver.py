@@ -11,6 +11,7 @@ once per vehicle pair and nothing is hidden.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -105,6 +106,8 @@ class SumoDriver:
         self._present: set[str] = set()  # the vehicles of the last step
         self._k = 0
         self._started = False
+        self.sumo_ns = 0  # wall time in SUMO's step (vtl bench)
+        self.read_ns = 0  # ... reading its truth after the step
 
     def start(self) -> None:
         try:
@@ -119,13 +122,37 @@ class SumoDriver:
         if self._displays is not None:
             self._render_displays()
 
+    def time_bare_steps(self, steps: int) -> float:
+        """Wall seconds SUMO takes for `steps` steps of this network and routes with
+        nothing subscribed or read (vtl bench's bare libsumo); starts and closes it."""
+        try:
+            libsumo.start(self.command)
+        except Exception as exc:
+            raise SumoError(f"SUMO did not start: {exc}") from None
+        try:
+            start = time.perf_counter()
+            for _ in range(steps):
+                libsumo.simulationStep()
+            return time.perf_counter() - start
+        finally:
+            libsumo.close()
+
     def close(self) -> None:
         if self._started:
             self._started = False
             libsumo.close()
 
     def step(self) -> StepTruth:
+        start = time.perf_counter_ns()
         libsumo.simulationStep()
+        stepped = time.perf_counter_ns()
+        self.sumo_ns += stepped - start
+        try:
+            return self._read_truth()
+        finally:
+            self.read_ns += time.perf_counter_ns() - stepped
+
+    def _read_truth(self) -> StepTruth:
         self._k += 1
         t_ns = self._k * self.step_ns
         departed_ids = libsumo.simulation.getDepartedIDList()
