@@ -36,8 +36,11 @@ class HostTransport(Protocol):
         """Return once every host has said it is ready; HostFailure (naming them) if not."""
         ...
 
-    def exchange(self, k: int, ticks: Mapping[str, bytes]) -> dict[str, wire.Done]:
-        """Send each host its tick of step k; every host's Done k."""
+    def exchange(self, k: int, ticks: Mapping[str, bytes],
+                 meanwhile: Callable[[], None] | None = None) -> dict[str, wire.Done]:
+        """Send each host its tick of step k; every host's Done k. `meanwhile` runs once
+        the ticks are out, while the hosts work (the driver's own work of the step
+        before: recording it)."""
         ...
 
     def stop(self, k: int, t_ns: int) -> None:
@@ -98,7 +101,10 @@ class DirectTransport:
     def wait_ready(self, timeout_s: float) -> None:
         return None  # a function is always ready
 
-    def exchange(self, k: int, ticks: Mapping[str, bytes]) -> dict[str, wire.Done]:
+    def exchange(self, k: int, ticks: Mapping[str, bytes],
+                 meanwhile: Callable[[], None] | None = None) -> dict[str, wire.Done]:
+        if meanwhile is not None:  # the hosts are called in turn here: nothing overlaps
+            meanwhile()
         answers: dict[str, wire.Done] = {}
         waiting = set(self.hosts)
         for host in self.hosts:

@@ -135,10 +135,14 @@ class ZenohTransport:
                 )
             waiting.discard(ready.host)
 
-    def exchange(self, k: int, ticks: Mapping[str, bytes]) -> dict[str, wire.Done]:
-        """Publish the encoded ticks of step k and collect every host's Done k."""
+    def exchange(self, k: int, ticks: Mapping[str, bytes],
+                 meanwhile: Callable[[], None] | None = None) -> dict[str, wire.Done]:
+        """Publish the encoded ticks of step k, run `meanwhile` while the hosts work, and
+        collect every host's Done k."""
         for host in self.hosts:
             self._publishers[host].put(ticks[host])
+        if meanwhile is not None:
+            meanwhile()
         answers: dict[str, wire.Done] = {}
         waiting = set(self.hosts)
         deadline = time.monotonic() + self.timeout_s

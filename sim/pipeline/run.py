@@ -287,7 +287,8 @@ class Run:
                                               faults),
                                transport, self._roster(files),
                                StepRecorder(recorder, files.jmap.tls_id),
-                               light_hosts=frozenset({ITC_HOST}), faults=faults)
+                               light_hosts=frozenset({ITC_HOST}), faults=faults,
+                               overlap_record=True)
             driver.start()
             ready_s = READY_TIMEOUT_S
             if cfg.external_hosts:
@@ -299,10 +300,17 @@ class Run:
             wall_start = time.perf_counter()
             self._loop(sim, driver, recorder, wall_start)
         except HostFailure as exc:
+            if sim is not None:
+                sim.flush()  # every step taken is in the log
             recorder.write("/run/progress", rec.Progress(segment=rec.RUN_ABORTED,
                                                          wall_s=self._wall(wall_start)), self.t_ns)
             raise RunAborted(f"run aborted at t={self.t_ns / NS_PER_S:g} s: {exc}") from None
         finally:
+            if sim is not None:
+                try:
+                    sim.flush()  # interrupted: the step taken last is still recorded
+                except Exception as exc:  # the error being raised says more
+                    log.warning("the last step could not be recorded: %s", exc)
             if transport is not None:
                 transport.stop(-1, self.t_ns)
             if hosts is not None:
@@ -364,6 +372,7 @@ class Run:
             finished = t_ns >= profile_end_ns and driver.vehicles_expected == 0
             if finished or t_ns >= end_ns:
                 break
+        sim.flush()  # the last step's record
         backlog = driver.backlog()
         recorder.write("/sim/not_entered", rec.NotEntered(
             ids=backlog.ids, station_type=backlog.station_types, waited_s=backlog.waited_s),

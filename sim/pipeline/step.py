@@ -16,11 +16,14 @@ sink (the recorder, or nothing). Per step k:
    agents that react to them at once go out in event ticks, and what those agents send
    in reply enters the air at their arrival (sub-step events, docs/wire.md);
 5. actuation: the accepted commands go to the truth source, for step k+1;
-6. record: what happened (`StepRecord`) goes to the sink, and is returned.
+6. record: what happened (`StepRecord`) goes to the sink, and is returned. With
+   `overlap_record` (a run's), it goes to the sink in step k+1, once that step's ticks
+   are out and while the hosts work on them; `flush()` sinks the last one.
 """
 
 from __future__ import annotations
 
+import time
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -58,9 +61,12 @@ class CoSimulation:
     def __init__(self, truth: TruthSource, air: Medium, transport: HostTransport,
                  roster: Roster, sink: StepSink | None = None,
                  light_hosts: frozenset[str] = frozenset(),
-                 faults: FaultEngine | None = None) -> None:
+                 faults: FaultEngine | None = None, overlap_record: bool = False) -> None:
         """light_hosts: the hosts that may set a traffic light (SetLight); faults: the
-        fault profile's engine, whose node faults act on the ticks (the air has it too)."""
+        fault profile's engine, whose node faults act on the ticks (the air has it too).
+        overlap_record: a step's record goes to the sink while the hosts work on the next
+        step (hosts in processes of their own work meanwhile); `flush()` records the last
+        one. The sink gets the same records in the same order either way."""
         self.truth = truth
         self.air = air
         self.transport = transport
@@ -70,6 +76,9 @@ class CoSimulation:
         self.faults = faults if faults is not None and not faults.empty else None
         self.last: StepTruth | None = None  # the truth of the step last taken
         self.times = StageTimes()  # where the wall time goes (vtl bench)
+        self.overlap_record = overlap_record
+        self._unrecorded: StepRecord | None = None  # overlap_record: the step not yet sunk
+        self._record_ns = 0  # of the time in the hosts' stage, the recording's
         self._transport_rejected: Counter[str] = Counter()
         for agent in roster.fixed:  # road-side units are on the air from the start
             air.join(agent.agent_id, agent.host, fixed_xy=agent.xy, station=agent.station)
@@ -92,8 +101,11 @@ class CoSimulation:
         times.lap("air")
         ticks = self.roster.ticks(truth, due, nodes)
         times.lap("ticks")
-        dones = self.transport.exchange(truth.k, ticks)
+        self._record_ns = 0
+        dones = self.transport.exchange(truth.k, ticks, self._record_unrecorded)
         times.lap("hosts")
+        times.ns["hosts"] -= self._record_ns
+        times.ns["record"] += self._record_ns
         answers = collect_answers(dones, self.roster, self.light_hosts)
         times.lap("answers")
         positions = truth.positions()
@@ -106,12 +118,26 @@ class CoSimulation:
         times.lap("actuation")
         record = StepRecord(truth, answers, radio, self._new_transport_rejections(),
                             transitions)
-        if self.sink is not None:
+        if self.overlap_record:
+            self._unrecorded = record
+        elif self.sink is not None:
             self.sink(record)
         times.lap("record")
         times.steps += 1
         times.vehicle_steps += len(truth.states)
         return record
+
+    def flush(self) -> None:
+        """Record the step not yet recorded (overlap_record): at the run's end, or when
+        it stops on a failure, so that the log has every step taken."""
+        self._record_unrecorded()
+
+    def _record_unrecorded(self) -> None:
+        record, self._unrecorded = self._unrecorded, None
+        if record is not None and self.sink is not None:
+            start = time.perf_counter_ns()
+            self.sink(record)
+            self._record_ns += time.perf_counter_ns() - start
 
     def _to_air(self, k: int, answers: Answers, positions: dict[str, tuple[float, float]],
                 radio: StepRadioLog, send_t_ns: dict[str, int] | None) -> None:

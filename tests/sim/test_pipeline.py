@@ -275,3 +275,25 @@ def test_an_ev_request_is_answered_at_its_arrival_not_at_the_next_step(latency_m
 
 def test_two_latencies_under_a_step_give_two_runs() -> None:
     assert _ev_round_trips(2.0) != _ev_round_trips(80.0)
+
+
+def test_recording_while_the_hosts_work_records_the_same_steps_in_order() -> None:
+    """overlap_record: step k is sunk while the hosts work on step k+1, and flush()
+    sinks the last; the sink gets every record, in order, as without."""
+    channel = ChannelConfig(loss=0.2, latency_ms=40.0)
+    plain, _ = pipeline(ONE_HOST, channel)
+    overlapped, _ = pipeline(ONE_HOST, channel)
+    overlapped.overlap_record = True
+    sunk: dict[str, list[int]] = {"plain": [], "overlapped": []}
+    plain.sink = lambda r: sunk["plain"].append(r.truth.k)
+    overlapped.sink = lambda r: sunk["overlapped"].append(r.truth.k)
+    for k in range(1, STEPS + 1):
+        a, b = plain.step(), overlapped.step()
+        assert a.truth.k == b.truth.k == k
+        assert sunk["overlapped"] == list(range(1, k))  # step k waits for step k+1
+        assert [wire.encode(c) for c in a.answers.all_commands] == [
+            wire.encode(c) for c in b.answers.all_commands]
+    overlapped.flush()
+    assert sunk["overlapped"] == sunk["plain"] == list(range(1, STEPS + 1))
+    overlapped.flush()  # nothing left: nothing more
+    assert len(sunk["overlapped"]) == STEPS
