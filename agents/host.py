@@ -19,8 +19,9 @@ from collections.abc import Callable, Iterable
 
 import msgspec
 
+from agents.ldm import BeaconTable
 from comms.agent import Agent, StepInput
-from comms.frames import Frame
+from comms.frames import Beacon, Frame
 from comms.wire import (
     AgentLog,
     AnyCommand,
@@ -41,6 +42,8 @@ AgentFactory = Callable[[Spawn, int], Agent]  # (spawn, step k of departure) -> 
 # A road-side unit's agent, made at the start (False) or anew after a restart (True).
 FixedFactory = Callable[[bool], Agent]
 CORRUPT_FRAME = "corrupt_frame"  # Done.rejected: a delivered copy whose bytes do not decode
+_COMPACT_EVERY = 100  # steps between compactions of the beacon table (agents.ldm)
+_COMPACT_MARGIN_NS = 10_000_000_000  # a clock fault that comes later, within reason
 
 
 class AgentHost:
@@ -61,6 +64,7 @@ class AgentHost:
         self._states: dict[str, VehicleState] = {}  # the vehicles' states of the last tick
         self._clock_offsets_ns: dict[str, int] = {}
         self.busy_ns = {"decode": 0, "agents": 0, "encode": 0}  # summed by serve()
+        self._table: BeaconTable | None = None  # the cars' beacons its agents heard
 
     @property
     def agents(self) -> dict[str, Agent]:
@@ -72,16 +76,28 @@ class AgentHost:
         for vid in tick.removed:
             if self._agents.pop(vid, None) is not None:
                 self._listens.pop(vid, None)
+                if self._table is not None:
+                    self._table.drop(vid)
         for spawn in tick.spawned:
             if self._make_agent is None:
                 raise RuntimeError(f"host {self.name} hosts no vehicles but got {spawn.vehicle_id}")
             agent = self._make_agent(spawn, tick.k)
             self._agents[agent.agent_id] = agent
+            attach = getattr(agent, "attach_beacon_table", None)
+            if attach is not None:  # it reads the cars' beacons from the host's table
+                if self._table is None:
+                    self._table = BeaconTable()
+                attach(self._table)
+        if self._table is not None and tick.k % _COMPACT_EVERY == 0:
+            # What its agents could still know, on their clocks too (a clock behind
+            # keeps older beacons): their timeout, the largest offset and a margin.
+            skew_ns = max((abs(o) for o in tick.clock_offsets_ns.values()), default=0)
+            self._table.compact(tick.t_ns, self._table.horizon_ns + skew_ns + _COMPACT_MARGIN_NS)
         for agent_id in tick.restart:
             if agent_id in self._remake:  # its state is lost: a new agent
                 self._agents[agent_id] = self._remake[agent_id](True)
                 self._listens.pop(agent_id, None)
-        inbox, rejected = _inboxes(tick.deliveries)
+        inbox, rejected = _inboxes(tick.deliveries, self._table)
         self._states = {s.vehicle_id: s for s in tick.states}
         self._clock_offsets_ns = dict(tick.clock_offsets_ns)
         paused = set(tick.paused)
@@ -93,7 +109,7 @@ class AgentHost:
 
     def _react(self, tick: Tick) -> Done:
         """An event tick: each agent with copies runs at the arrival of its last one."""
-        inbox, rejected = _inboxes(tick.deliveries)
+        inbox, rejected = _inboxes(tick.deliveries, self._table)
         arrival: dict[str, int] = {}
         for delivery in tick.deliveries:
             for receiver in delivery.to:
@@ -156,11 +172,14 @@ class AgentHost:
         return steps
 
 
-def _inboxes(deliveries: Iterable[Delivery]) -> tuple[dict[str, list[Frame]], dict[str, int]]:
+def _inboxes(deliveries: Iterable[Delivery], table: BeaconTable | None = None,
+             ) -> tuple[dict[str, list[Frame]], dict[str, int]]:
     """Each agent's frames, in delivery order; a damaged copy is decoded as a receiver's
-    radio would, and what does not decode is counted, never handed over."""
+    radio would, and what does not decode is counted, never handed over. A car's beacon
+    to agents that keep a row of the host's beacon table is filed there instead."""
     inbox: dict[str, list[Frame]] = defaultdict(list)
     rejected: dict[str, int] = {}
+    members = table.members if table is not None else {}
     for delivery in deliveries:
         frame = delivery.frame
         if delivery.damaged:
@@ -171,6 +190,15 @@ def _inboxes(deliveries: Iterable[Delivery]) -> tuple[dict[str, list[Frame]], di
                 continue
         if frame is None:
             continue
-        for receiver in delivery.to:
+        to = delivery.to
+        if members and type(frame) is Beacon and frame.station_type == "car":
+            filed = [r for r in to if r in members]
+            if filed:
+                assert table is not None
+                table.heard(frame, filed)
+                if len(filed) == len(to):
+                    continue
+                to = tuple(r for r in to if r not in members)
+        for receiver in to:
             inbox[receiver].append(frame)
     return inbox, rejected

@@ -18,6 +18,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from agents.junction import JunctionKnowledge
+from agents.ldm import BeaconTable, DictNeighbours, TableNeighbours
 from agents.vehicle import VehicleAgent, VehicleAgentConfig
 from agents.virtual_light import LightPlan, VirtualLight, VtlPicConfig
 from comms.agent import StepInput, StepOutput
@@ -78,7 +79,10 @@ class VtlPicRole:
         self.plan = LightPlan(jmap, cfg)
         self._edge_of_lane = {lane: ap.edge_id for ap in jmap.approaches for lane in ap.lane_ids}
         self._zone_m = cfg.zone_m
-        self.neighbours: dict[str, Beacon] = {}
+        self._neighbour_timeout_ns = s_to_ns(cfg.neighbour_timeout_s)
+        # What it knows of the zone's cars: its own map, or its row of its host's table.
+        self.neighbours: DictNeighbours | TableNeighbours = DictNeighbours(
+            cfg.zone_m, self._edge_of_lane, self._neighbour_timeout_ns)
         self.light: VirtualLight | None = None  # set while this car leads
         self.successor: str | None = None
         self.evs: dict[str, _Ev] = {}
@@ -108,20 +112,19 @@ class VtlPicRole:
                     self.evs.setdefault(frame.sender_id, _Ev(edge, frame.send_t_ns)).edge = edge
                     self._new_requests.append(frame)
 
+    def use_table(self, table: BeaconTable) -> None:
+        """Know the zone's cars from its row of its host's beacon table (agents.ldm),
+        which the host fills with the cars' beacons delivered to it."""
+        self.neighbours = table.view(self.agent_id, self._zone_m, self._edge_of_lane,
+                                     self._neighbour_timeout_ns)
+
     def beacon(self, b: Beacon) -> None:
         """A neighbour's beacon: the bulk of what a car hears, so kept short."""
-        sender = b.sender_id
-        known = self.neighbours.get(sender)
-        if known is not None and b.seq <= known.seq:
-            return
         if b.station_type == "ev":
-            if sender in self.evs and b.dist_to_stop_m < 0:
-                self._ev_done(sender)  # its beacon shows it past the stop line
+            if b.sender_id in self.evs and b.dist_to_stop_m < 0:
+                self._ev_done(b.sender_id)  # its beacon shows it past the stop line
             return
-        if 0 <= b.dist_to_stop_m <= self._zone_m and b.lane_id in self._edge_of_lane:
-            self.neighbours[sender] = b
-        elif known is not None:
-            del self.neighbours[sender]  # only the zone's cars take part
+        self.neighbours.heard(b)
 
     def _signal(self, s: SignalState) -> None:
         if s.tls_id != self.plan.tls_id or s.sender_id == self.agent_id:
@@ -148,8 +151,7 @@ class VtlPicRole:
 
     # -- acting ---------------------------------------------------------------------
     def candidates(self, own: VehicleState) -> list[Candidate]:
-        out = [Candidate(b.dist_to_stop_m, vid, self._edge_of_lane[b.lane_id])
-               for vid, b in self.neighbours.items()]
+        out = [Candidate(dist, vid, edge) for dist, vid, edge in self.neighbours.in_zone()]
         if self._in_zone(own):
             out.append(Candidate(own.dist_to_stop_m, self.agent_id,
                                  self._edge_of_lane[own.lane_id]))
@@ -218,9 +220,7 @@ class VtlPicRole:
         return frames
 
     def _forget(self, t_ns: int) -> None:
-        timeout = s_to_ns(self.cfg.neighbour_timeout_s)
-        for vid in [v for v, b in self.neighbours.items() if t_ns - b.send_t_ns > timeout]:
-            del self.neighbours[vid]
+        self.neighbours.expire(t_ns)
         hold = s_to_ns(self.cfg.ev_hold_max_s)
         for ev_id in [e for e, ev in self.evs.items() if t_ns - ev.first_t_ns > hold]:
             self._ev_done(ev_id)
@@ -284,6 +284,11 @@ class VtlPicVehicle(VehicleAgent):
         self.role = VtlPicRole(spawn.vehicle_id, jmap, pic, spawn_k * step_ns)
         self._holding_since_ns: int | None = None  # since when it holds its green back
         self.listens = self.NEAR  # until its first step says where it is
+
+    def attach_beacon_table(self, table: BeaconTable) -> None:
+        """Its host files the cars' beacons delivered to it into `table` (agents.ldm),
+        its row, rather than handing them over one by one."""
+        self.role.use_table(table)
 
     def receive(self, frame: Frame, state: VehicleState | None = None, t_ns: int = 0) -> None:
         if type(frame) is Beacon:  # most of the traffic; the plain vehicle ignores beacons
