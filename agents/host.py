@@ -18,10 +18,12 @@ from collections import defaultdict
 from collections.abc import Callable, Iterable
 
 import msgspec
+from msgspec import UNSET
 
 from agents.ldm import BeaconTable
 from comms.agent import Agent, StepInput
 from comms.frames import Beacon, Frame
+from comms.security.layer import SecurityLayer
 from comms.wire import (
     AgentLog,
     AnyCommand,
@@ -53,9 +55,13 @@ class AgentHost:
         make_agent: AgentFactory | None = None,
         fixed_agents: Iterable[Agent] = (),
         remake: dict[str, FixedFactory] | None = None,
+        security: SecurityLayer | None = None,
     ) -> None:
-        """remake: how to build a road-side unit's agent anew when it restarts."""
+        """remake: how to build a road-side unit's agent anew when it restarts; security:
+        a secured run's (docs/security.md): it signs what the agents send and screens what
+        they are handed."""
         self.name = name
+        self.security = security
         self._make_agent = make_agent
         self._agents: dict[str, Agent] = {a.agent_id: a for a in fixed_agents}
         self._remake = remake or {}
@@ -78,11 +84,15 @@ class AgentHost:
                 self._listens.pop(vid, None)
                 if self._table is not None:
                     self._table.drop(vid)
+            if self.security is not None:
+                self.security.forget(vid)
         for spawn in tick.spawned:
             if self._make_agent is None:
                 raise RuntimeError(f"host {self.name} hosts no vehicles but got {spawn.vehicle_id}")
             agent = self._make_agent(spawn, tick.k)
             self._agents[agent.agent_id] = agent
+            if self.security is not None:  # its credential, which the host signs with
+                self.security.enrol(agent.agent_id, spawn.station_type, tick.t_ns)
             attach = getattr(agent, "attach_beacon_table", None)
             if attach is not None:  # it reads the cars' beacons from the host's table
                 if self._table is None:
@@ -97,10 +107,11 @@ class AgentHost:
             if agent_id in self._remake:  # its state is lost: a new agent
                 self._agents[agent_id] = self._remake[agent_id](True)
                 self._listens.pop(agent_id, None)
-        inbox, rejected = _inboxes(tick.deliveries, self._table)
-        self._states = {s.vehicle_id: s for s in tick.states}
         self._clock_offsets_ns = dict(tick.clock_offsets_ns)
         paused = set(tick.paused)
+        inbox, rejected = _inboxes(self._screened(tick, set(self._agents) - paused),
+                                   self._table)
+        self._states = {s.vehicle_id: s for s in tick.states}
         inputs = [(agent_id, StepInput(
             tick.k, tick.t_ns + self._clock_offsets_ns.get(agent_id, 0),
             self._states.get(agent_id), tuple(inbox.get(agent_id, ()))))
@@ -109,7 +120,7 @@ class AgentHost:
 
     def _react(self, tick: Tick) -> Done:
         """An event tick: each agent with copies runs at the arrival of its last one."""
-        inbox, rejected = _inboxes(tick.deliveries, self._table)
+        inbox, rejected = _inboxes(self._screened(tick, set(self._agents)), self._table)
         arrival: dict[str, int] = {}
         for delivery in tick.deliveries:
             for receiver in delivery.to:
@@ -128,7 +139,8 @@ class AgentHost:
         logs: list[AgentLog] = []
         for agent_id, step in inputs:
             out = self._agents[agent_id].step(step)
-            frames.extend(out.frames)
+            frames.extend(out.frames if self.security is None
+                          else self.security.sign(agent_id, out.frames))
             commands.extend(out.commands)
             logs.extend(out.logs)
         return Done(
@@ -139,7 +151,15 @@ class AgentHost:
             listening=self._listen_changes(),
             logs=tuple(logs),
             rejected=rejected,
+            security=self.security.report() if self.security is not None else UNSET,
         )
+
+    def _screened(self, tick: Tick, takers: set[str]) -> Iterable[Delivery]:
+        """The tick's deliveries, in a secured run only the copies accepted for the agents
+        that run (comms.security.layer)."""
+        if self.security is None:
+            return tick.deliveries
+        return self.security.screen(tick.deliveries, self._clock_offsets_ns, takers)
 
     def _listen_changes(self) -> tuple[Listening, ...]:
         """Agents whose listen set (or what they react to) changed in this step; a new

@@ -11,6 +11,9 @@ from __future__ import annotations
 from typing import Literal, Union
 
 import msgspec
+from msgspec import UNSET, UnsetType
+
+from comms.security.envelope import Envelope
 
 StationType = Literal["car", "ev", "rsu"]
 """What kind of station sent a frame: a car, an emergency vehicle, a road-side unit."""
@@ -26,6 +29,10 @@ class Frame(msgspec.Struct, frozen=True, kw_only=True, tag_field="type", tag=Tru
     pos_x_m: float  # sender position at send time (SUMO network coordinates)
     pos_y_m: float
     dest: tuple[str, ...] = ()  # addressees; empty means broadcast
+    # Its security envelope (application id, signer certificate, signature; added by the
+    # sender's host in a secured run, docs/security.md). Unset: not encoded at all, so an
+    # unsecured frame's bytes are as they always were.
+    security: Envelope | UnsetType = UNSET
 
 
 class Beacon(Frame, frozen=True, kw_only=True):

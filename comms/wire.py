@@ -13,9 +13,11 @@ import base64
 from typing import Any, Union
 
 import msgspec
+from msgspec import UNSET, UnsetType
 
 from comms.frames import AnyFrame, StationType
 from comms.kinematics import VehicleLimits
+from comms.security.envelope import SecurityReport
 
 # 2: Done.listening (listen sets that change during a run); 3: the SetLaneChangeMode command;
 # 4: no Done.joined or Done.left (who is on the air comes from the simulation and the
@@ -164,6 +166,10 @@ class Done(msgspec.Struct, frozen=True, kw_only=True):
     listening: tuple[Listening, ...] = ()  # agents whose listen set changed in this step
     logs: tuple[AgentLog, ...] = ()
     rejected: dict[str, int] = {}  # what the host's decoders refused (damaged frames)
+    # A secured run (docs/security.md): the verdicts on the copies it screened, the frames
+    # it signed. Unset (not encoded) in a run without security.
+    security: SecurityReport | UnsetType = UNSET
+
 
 
 class Ready(msgspec.Struct, frozen=True, kw_only=True):

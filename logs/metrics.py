@@ -51,6 +51,7 @@ from typing import Any
 
 import msgspec
 
+from comms.security.policy import ACCEPTED, REJECTIONS
 from comms.units import NS_PER_S, s_to_ns
 from logs import records as r
 from logs.link import Link
@@ -131,6 +132,8 @@ class Metrics:
         self._by_type: dict[str, Counter[str]] = {}
         self._drop_reasons: Counter[str] = Counter()
         self._rejected: Counter[str] = Counter()
+        self._security: Counter[str] | None = None  # verdicts, in a secured run
+        self._security_ops: Counter[str] = Counter()  # frames signed, signatures checked
         self._latency_sum_ns = 0
         self._has_time_loss = False  # logs made before it was recorded have none
         self._has_depart_delay = False  # nor these
@@ -256,6 +259,27 @@ class Metrics:
         for frame_type, n in Counter(rec.frame_type).items():
             self._type_counter(frame_type)["dropped"] += n
 
+    def _on_SecurityVerdicts(self, rec: r.SecurityVerdicts, t_ns: int) -> None:
+        if self._security is None:
+            self._security = Counter()
+        self._security.update(rec.verdicts)
+        self._security_ops.update(signed=rec.signed, verified=rec.verified)
+
+    def _security_summary(self) -> dict[str, Any]:
+        """A secured run's verdicts (none in a run without security: its summary is as it
+        was): every verdict's count, the copies accepted and rejected, each rejection's."""
+        verdicts = self._security
+        if verdicts is None:
+            return {}
+        out: dict[str, Any] = {
+            "security_verdicts": {v: verdicts[v] for v in (ACCEPTED, *REJECTIONS)},
+            "frames_accepted": verdicts[ACCEPTED],
+            "frames_rejected": sum(verdicts[v] for v in REJECTIONS)}
+        out |= {f"frames_rejected_{v}": verdicts[v] for v in REJECTIONS}
+        out["frames_signed"] = self._security_ops["signed"]
+        out["signatures_checked"] = self._security_ops["verified"]
+        return out
+
     def _on_Rejected(self, rec: r.Rejected, t_ns: int) -> None:
         self._rejected[rec.reason] += rec.count
 
@@ -348,6 +372,7 @@ class Metrics:
         out["segments"] = segments
         out["unfinished"] = out["departed"] - out["arrived"]
         out["waiting_to_enter_at_end"] = self._waiting_to_enter
+        out |= self._security_summary()
         out["link"] = self.link.details()
         out["pet_by_zone"] = pet_by_zone
         out["radio"] = {

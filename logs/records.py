@@ -183,6 +183,21 @@ class Rejected(msgspec.Struct, frozen=True, kw_only=True):
     count: int
 
 
+class SecurityVerdicts(msgspec.Struct, frozen=True, kw_only=True):
+    """A secured run's verdicts on the copies its hosts screened in step k, before any
+    agent saw them (docs/security.md): the copies by verdict (`accepted` too), each
+    rejected copy (columnar), the frames signed and the signature checks made."""
+
+    verdicts: dict[str, int]
+    frame_type: list[str]
+    sender: list[str]
+    seq: list[int]
+    receiver: list[str]
+    verdict: list[str]
+    signed: int = 0
+    verified: int = 0
+
+
 class Commands(msgspec.Struct, frozen=True, kw_only=True):
     host: str
     commands: list[AnyCommand]
@@ -221,6 +236,7 @@ TOPICS: dict[str, type[msgspec.Struct]] = {
     "/v2x/delivered": Delivered,
     "/v2x/dropped": Dropped,
     "/v2x/rejected": Rejected,
+    "/v2x/security": SecurityVerdicts,
     "/faults": FaultEvents,
     "/cmd": Commands,
     "/agents/log": AgentLogs,

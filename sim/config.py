@@ -23,6 +23,7 @@ from comms.channel import ChannelConfig
 from comms.fault_profile import FAULT_KINDS, AnyFault, fault_names
 from comms.kinematics import VehicleLimits, fleet_limits
 from comms.quantities import NonNegative, NonNegativeInt, Positive, Probability
+from comms.security.policy import SecurityConfig
 from comms.units import s_to_ns
 from itc.config import ItcConfig
 from logs.foxglove_topics import DEFAULT_FRAMES_SHARE
@@ -122,6 +123,8 @@ class RunConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     itc: ItcConfig = ItcConfig()
     network: NetworkConfig = NetworkConfig()
     sumo: SumoConfig = SumoConfig()
+    # Frames signed as IEEE 1609.2 signs them, or not (docs/security.md)
+    security: SecurityConfig = SecurityConfig()
     # A fault profile (docs/faults.md): `[[faults]]` tables here, and those of the TOML file
     # `fault_profile` names (read when the config is resolved; its faults come first).
     fault_profile: str = ""
@@ -209,6 +212,8 @@ class RunConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
             data.pop("volumes_pcu_per_lane_h")  # runs named before it was added keep their names
         if not self.end_s:
             data.pop("end_s")  # nor those of before this
+        if self.security.mode == "off":
+            data.pop("security")  # nor those without security
         # A user's files by their content: the same path with other traffic is another run.
         for key in ("net_file", "routes_file"):
             path = data["network"][key]

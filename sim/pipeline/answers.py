@@ -14,9 +14,11 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import msgspec
+from msgspec import UNSET
 
 from comms import wire
 from comms.frames import Frame
+from comms.security.envelope import SecurityReport
 from sim.pipeline.roster import Roster
 
 log = logging.getLogger(__name__)
@@ -38,6 +40,7 @@ class Answers:
     listening: list[wire.Listening] = field(default_factory=list)
     logs: list[wire.AgentLog] = field(default_factory=list)
     rejected: Counter[str] = field(default_factory=Counter)
+    security: list[SecurityReport] = field(default_factory=list)  # a secured run's verdicts
 
     def merge(self, other: Answers) -> None:
         """Add a later round's answers (an event tick's) to these."""
@@ -48,6 +51,7 @@ class Answers:
         self.listening.extend(other.listening)
         self.logs.extend(other.logs)
         self.rejected.update(other.rejected)
+        self.security.extend(other.security)
 
     @property
     def all_commands(self) -> list[wire.AnyCommand]:
@@ -72,6 +76,8 @@ def collect_answers(dones: Mapping[str, wire.Done], roster: Roster,
             out.commands[host] = accepted
         out.logs.extend(done.logs)
         out.rejected.update(done.rejected)  # what its decoders refused (damaged frames)
+        if done.security is not UNSET:  # a secured run: what its security did
+            out.security.append(done.security)
     out.rejected = +out.rejected  # no zero counts
     return out
 

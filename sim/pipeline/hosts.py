@@ -25,13 +25,17 @@ from comms.agent import Agent
 from comms.junction_map import JunctionMap
 from comms.keys import RunKeys
 from comms.kinematics import VehicleLimits
+from comms.security.authority import Authority, HostSecurity
+from comms.security.layer import SecurityLayer
+from comms.security.policy import SecurityConfig
 from comms.zenoh_transport import HostClock, Session
+from itc.agent import ITC_ID
 from itc.config import ItcConfig
 from sim.config import ITC_HOST
 from sim.controllers import VehicleContext, controller_spec
 
 __all__ = ["ITC_HOST", "HostPerf", "HostSpec", "ProcessHosts", "ThreadHosts", "build_host",
-           "perf_path", "serve"]
+           "perf_path", "secured", "serve"]
 
 log = logging.getLogger(__name__)
 
@@ -50,10 +54,26 @@ class HostSpec(msgspec.Struct, frozen=True, kw_only=True):
     itc: ItcConfig | None = None  # the ITC's host only
     fleet: VehicleLimits | None = None  # the ITC's host only: what it may plan on
     agents: VehicleAgentConfig | None = None  # a vehicle host only
+    # A secured run's credentials and trust anchors (docs/security.md; `secured`)
+    security: HostSecurity | None = None
+
+
+def secured(specs: list[HostSpec], config: SecurityConfig, seed: int) -> list[HostSpec]:
+    """The hosts' specs with what a secured run gives each host (none when it is off):
+    the ITC's host its road-side unit's credential, a vehicle host the pseudonym CA's,
+    to provision its vehicles at their departure; both the trust anchors."""
+    if config.mode == "off" or not specs:
+        return specs
+    virtual = controller_spec(specs[0].controller).crossing == "virtual-light"
+    authority = Authority(config, seed, virtual_light=virtual)
+    return [msgspec.structs.replace(s, security=authority.host(
+        road_side_units=(ITC_ID,) if s.role == "itc" else (), vehicles=s.role == "vehicles"))
+        for s in specs]
 
 
 def build_host(spec: HostSpec) -> AgentHost:
     controller = controller_spec(spec.controller)
+    security = SecurityLayer(spec.security) if spec.security is not None else None
     if spec.role == "itc":
         itc, fleet = spec.itc, spec.fleet
         assert itc is not None and fleet is not None, "the ITC's host needs its config"
@@ -62,10 +82,12 @@ def build_host(spec: HostSpec) -> AgentHost:
             return controller.itc_agent(spec.jmap, itc, spec.step_ns, fleet, restarted)
 
         first = make_itc(False)
-        return AgentHost(spec.name, fixed_agents=[first], remake={first.agent_id: make_itc})
+        return AgentHost(spec.name, fixed_agents=[first], remake={first.agent_id: make_itc},
+                         security=security)
     assert spec.agents is not None, "a vehicle host needs the vehicles' configuration"
     ctx = VehicleContext(jmap=spec.jmap, agents=spec.agents, step_ns=spec.step_ns)
-    return AgentHost(spec.name, make_agent=controller.vehicle_factory(ctx))
+    return AgentHost(spec.name, make_agent=controller.vehicle_factory(ctx),
+                     security=security)
 
 
 class HostPerf(msgspec.Struct, frozen=True, kw_only=True):

@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from comms.medium import StepRadioLog, copy_columns
+from comms.security.envelope import merge_reports
 from logs import records as rec
 from logs.recorder import Recorder
 from sim.pipeline.step import StepRecord
@@ -37,6 +38,14 @@ class StepRecorder:
         rejected = step.answers.rejected + step.transport_rejected
         for reason, count in sorted(rejected.items()):
             self.recorder.write("/v2x/rejected", rec.Rejected(reason=reason, count=count), t)
+        if step.answers.security:  # a secured run: the hosts' verdicts (docs/security.md)
+            report = merge_reports(step.answers.security)
+            rows = report.rejected
+            self.recorder.write("/v2x/security", rec.SecurityVerdicts(
+                verdicts=report.verdicts, frame_type=[x.frame_type for x in rows],
+                sender=[x.sender for x in rows], seq=[x.seq for x in rows],
+                receiver=[x.receiver for x in rows], verdict=[x.verdict for x in rows],
+                signed=report.signed, verified=report.verified), t)
 
     def _truth(self, step: StepRecord, t: int) -> None:
         truth, write = step.truth, self.recorder.write

@@ -146,8 +146,9 @@ class _LogSteps:
         elif isinstance(record, rec.Transmitted):
             for frame in record.frames:
                 self._sent[(frame.sender_id, frame.seq)] = (t_ns, frame)
-                if frame.sender_id == agent:
-                    step.frames.append(_builtins(frame))
+                if frame.sender_id == agent:  # its security envelope is its host's
+                    step.frames.append(_builtins(msgspec.structs.replace(
+                        frame, security=msgspec.UNSET)))
         elif isinstance(record, rec.Delivered):
             self._delivered(step, record)
         elif isinstance(record, rec.Commands):

@@ -40,7 +40,14 @@ from logs import records as rec
 from logs.metrics import Metrics, with_config
 from logs.recorder import Recorder
 from sim.config import ConfigError, RunConfig
-from sim.pipeline.hosts import ITC_HOST, HostPerf, HostSpec, ProcessHosts, ThreadHosts
+from sim.pipeline.hosts import (
+    ITC_HOST,
+    HostPerf,
+    HostSpec,
+    ProcessHosts,
+    ThreadHosts,
+    secured,
+)
 from sim.pipeline.record import StepRecorder
 from sim.pipeline.roster import FixedAgent, Roster
 from sim.pipeline.step import CoSimulation
@@ -177,7 +184,7 @@ class Run:
         vehicles = [msgspec.structs.replace(itc, name=name, role="vehicles", itc=None,
                                             fleet=None, agents=cfg.agents)
                     for name in cfg.host_names()[1:]]
-        return [itc, *vehicles]
+        return secured([itc, *vehicles], cfg.security, cfg.seed)  # credentials, if secured
 
     def _roster(self, files: ScenarioFiles) -> Roster:
         """The road-side unit at the junction's centre (the scenario's place for it)."""
