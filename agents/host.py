@@ -90,6 +90,10 @@ class AgentHost:
             if self._make_agent is None:
                 raise RuntimeError(f"host {self.name} hosts no vehicles but got {spawn.vehicle_id}")
             agent = self._make_agent(spawn, tick.k)
+            if self._agents.pop(agent.agent_id, None) is not None:  # it departed anew
+                self._listens.pop(agent.agent_id, None)
+                if self._table is not None:
+                    self._table.drop(agent.agent_id)
             self._agents[agent.agent_id] = agent
             if self.security is not None:  # its credential, which the host signs with
                 self.security.enrol(agent.agent_id, spawn.station_type, tick.t_ns)
@@ -196,10 +200,14 @@ def _inboxes(deliveries: Iterable[Delivery], table: BeaconTable | None = None,
              ) -> tuple[dict[str, list[Frame]], dict[str, int]]:
     """Each agent's frames, in delivery order; a damaged copy is decoded as a receiver's
     radio would, and what does not decode is counted, never handed over. A car's beacon
-    to agents that keep a row of the host's beacon table is filed there instead."""
+    to agents that keep a row of the host's beacon table is filed there instead, all of
+    the step's at once."""
     inbox: dict[str, list[Frame]] = defaultdict(list)
     rejected: dict[str, int] = {}
-    members = table.members if table is not None else {}
+    row_of = table.members if table is not None else {}
+    filed: list[Beacon] = []
+    rows: list[int] = []
+    counts: list[int] = []
     for delivery in deliveries:
         frame = delivery.frame
         if delivery.damaged:
@@ -211,14 +219,17 @@ def _inboxes(deliveries: Iterable[Delivery], table: BeaconTable | None = None,
         if frame is None:
             continue
         to = delivery.to
-        if members and type(frame) is Beacon and frame.station_type == "car":
-            filed = [r for r in to if r in members]
-            if filed:
-                assert table is not None
-                table.heard(frame, filed)
-                if len(filed) == len(to):
-                    continue
-                to = tuple(r for r in to if r not in members)
+        if row_of and type(frame) is Beacon and frame.station_type == "car":
+            get = row_of.get
+            its_rows = [get(r, -1) for r in to]
+            filed.append(frame)
+            rows += its_rows
+            counts.append(len(its_rows))
+            if -1 not in its_rows:
+                continue
+            to = tuple(r for r, row in zip(to, its_rows, strict=True) if row < 0)
         for receiver in to:
             inbox[receiver].append(frame)
+    if table is not None:
+        table.file(filed, rows, counts)
     return inbox, rejected

@@ -136,23 +136,50 @@ class BeaconTable:
 
     # -- filing what was heard --------------------------------------------------------
     def heard(self, b: Beacon, receivers: Sequence[str]) -> None:
-        """A car's beacon delivered to these cars of the host (rows): where it is newer
-        than what they have of its sender, it is their newest."""
-        col = self._col_of.get(b.sender_id)
-        if col is None:
-            col = self._new_col(b.sender_id)
-        rows = np.fromiter((self._row_of[r] for r in receivers), np.int64, len(receivers))
-        newer = rows[self.seq[rows, col] < b.seq]
-        if not newer.size:
+        """A car's beacon delivered to these cars of the host."""
+        self.file([b], [self._row_of[r] for r in receivers], [len(receivers)])
+
+    def file(self, beacons: Sequence[Beacon], rows: Sequence[int],
+             counts: Sequence[int]) -> None:
+        """A step's car beacons, in delivery order, each delivered to `counts[i]` cars:
+        their rows, one after the other in `rows` (-1 for a receiver without a row, which
+        is skipped). Where a beacon is newer than what a car has of its sender (the
+        newest of the step's, if it heard several), it is that car's newest."""
+        n = len(beacons)
+        if not n:
             return
-        lane = self._lane_code.get(b.lane_id)
-        if lane is None:
-            lane = self._lane_code[b.lane_id] = len(self.lanes)
-            self.lanes.append(b.lane_id)
-        self.seq[newer, col] = b.seq
-        self.send_t_ns[newer, col] = b.send_t_ns
-        self.dist_m[newer, col] = b.dist_to_stop_m
-        self.lane[newer, col] = lane
+        cols = np.empty(n, dtype=np.int64)
+        seq = np.empty(n, dtype=np.int64)
+        send_t = np.empty(n, dtype=np.int64)
+        dist = np.empty(n, dtype=np.float64)
+        lane = np.empty(n, dtype=np.int32)
+        col_of, lane_code = self._col_of, self._lane_code
+        for i, b in enumerate(beacons):
+            col = col_of.get(b.sender_id)
+            cols[i] = self._new_col(b.sender_id) if col is None else col
+            code = lane_code.get(b.lane_id)
+            if code is None:
+                code = lane_code[b.lane_id] = len(self.lanes)
+                self.lanes.append(b.lane_id)
+            seq[i], send_t[i], dist[i], lane[i] = b.seq, b.send_t_ns, b.dist_to_stop_m, code
+        r = np.asarray(rows, dtype=np.int64)
+        which = np.repeat(np.arange(n), np.asarray(counts, dtype=np.int64))
+        if (r < 0).any():
+            keep = r >= 0
+            r, which = r[keep], which[keep]
+        c = cols[which]
+        # The newest of the step per (car, sender): the last of each group sorted by seq.
+        order = np.lexsort((seq[which], c, r))
+        r, c, which = r[order], c[order], which[order]
+        last = np.ones(len(r), dtype=bool)
+        last[:-1] = (r[1:] != r[:-1]) | (c[1:] != c[:-1])
+        r, c, which = r[last], c[last], which[last]
+        newer = seq[which] > self.seq[r, c]
+        r, c, which = r[newer], c[newer], which[newer]
+        self.seq[r, c] = seq[which]
+        self.send_t_ns[r, c] = send_t[which]
+        self.dist_m[r, c] = dist[which]
+        self.lane[r, c] = lane[which]
 
     def _new_col(self, sender: str) -> int:
         if self._free_cols:

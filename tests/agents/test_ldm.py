@@ -111,3 +111,34 @@ def test_rows_and_columns_grow_and_are_reused() -> None:
     again = table.view("c3", ZONE_M, EDGES, TIMEOUT_NS)
     again.expire(10 * S)
     assert len(again) == 0  # a new car in an old row has heard nothing
+
+
+batch = st.lists(st.tuples(st.sampled_from(SENDERS), st.integers(0, 40),
+                           st.lists(st.sampled_from([*CARS, "itc"]), min_size=1, max_size=5,
+                                    unique=True)), max_size=30)
+
+
+@settings(max_examples=200, deadline=None)
+@given(batch, batch)
+def test_a_steps_beacons_filed_at_once_are_as_filed_one_by_one(first: list[tuple],
+                                                              second: list[tuple]) -> None:
+    """A host files a step's beacons in one call; a receiver without a row (the ITC) is
+    skipped; a car that hears a sender twice in a step keeps the newer."""
+    at_once, one_by_one = BeaconTable(), BeaconTable()
+    views = {car: (at_once.view(car, ZONE_M, EDGES, TIMEOUT_NS),
+                   one_by_one.view(car, ZONE_M, EDGES, TIMEOUT_NS)) for car in CARS}
+    for step in (first, second):
+        beacons, rows, counts = [], [], []
+        for sender, seq, receivers in step:
+            b = _sent(sender, seq)
+            beacons.append(b)
+            rows += [at_once.members.get(r, -1) for r in receivers]
+            counts.append(len(receivers))
+            cars = [r for r in receivers if r in one_by_one]
+            if cars:
+                one_by_one.heard(b, cars)
+        at_once.file(beacons, rows, counts)
+        for a, b in views.values():
+            a.expire(5 * S)
+            b.expire(5 * S)
+            assert sorted(a.in_zone()) == sorted(b.in_zone())
