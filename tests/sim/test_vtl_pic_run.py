@@ -85,12 +85,15 @@ def test_listening_less_changes_nothing_a_car_does(smoke_run: Callable[..., CliR
     everything = smoke_run("--controller", "vtl-pic", *MANY_EVS,
                            "--set", "agents.vtl_pic.listen_all=true")
     assert _motion(rule) == _motion(everything)
-    # Only the copies decided for cars that do not listen go: what is received changes.
-    radio = ("frames_delivered", "frames_dropped", "radio")
+    # Only the copies decided for cars that do not listen go: what is received changes,
+    # and with it the reception figures (delivery ratio, latency, age of information).
+    def received(key: str) -> bool:
+        return (key in ("frames_delivered", "frames_dropped", "radio", "link")
+                or key.startswith(("pdr", "latency_", "aoi_")))
 
     def same(summary: dict) -> dict:
-        out = {k: v for k, v in comparable(summary).items() if k not in radio}
-        out["segments"] = [{k: v for k, v in seg.items() if k not in radio}
+        out = {k: v for k, v in comparable(summary).items() if not received(k)}
+        out["segments"] = [{k: v for k, v in seg.items() if not received(k)}
                            for seg in out["segments"]]
         return out
 
