@@ -5,9 +5,11 @@ Tick of step k and returns, per host, the one Done k it answered, within a bound
 wall-clock time; anything else that arrives (a message that does not decode, one from
 a host that is not part of the run, a second answer, an answer to another step) is
 counted in `rejected` and dropped. Two transports keep it: `ZenohTransport`
-(comms.zenoh_transport), over the run's Zenoh keys, and `DirectTransport` here, which
-calls the hosts in this process and thread (for unit tests and tools: no Zenoh, no
-threads), through the same codec and the same checks.
+(comms.zenoh_transport), over the run's Zenoh keys, where every message also carries a
+proof of its origin (comms.bus_auth) and one without a valid proof is refused, and
+`DirectTransport` here, which calls the hosts in this process and thread (for unit tests
+and tools: no Zenoh, no threads, nobody else to hear), through the same codec and the
+same checks but the proof.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from typing import Protocol
 
 import msgspec
 
-from comms import wire
+from comms import bus_auth, wire
 
 log = logging.getLogger(__name__)
 
@@ -50,33 +52,64 @@ class HostTransport(Protocol):
     def close(self) -> None: ...
 
 
+# (host, body, attachment) -> the nonce of a valid proof of the body from that host, or None
+Verifier = Callable[[str, bytes, bytes | None], str | None]
+
+
 class AnswerCheck:
     """The checks on one step's answers, shared by the transports: what a Done must be
-    to count as host H's answer to step k. A message that fails is counted by reason."""
+    to count as host H's answer to step k. A message that fails is counted by reason.
 
-    def __init__(self, hosts: tuple[str, ...], rejected: Counter[str]) -> None:
+    With a `verify`, an answer must also carry a valid proof of its origin for the
+    exchange under way (its nonce): else `bad_proof`, or `replayed` for a genuine answer
+    to another exchange (comms.bus_auth)."""
+
+    def __init__(self, hosts: tuple[str, ...], rejected: Counter[str],
+                 verify: Verifier | None = None) -> None:
         self.hosts = hosts
         self.rejected = rejected
+        self.verify = verify
+        self.on_key: dict[str, Counter[str]] = {}  # host -> what was refused on its keys
 
-    def reject(self, reason: str, where: str, detail: str) -> None:
+    def reject(self, reason: str, where: str, detail: str, key_host: str = "") -> None:
         self.rejected[reason] += 1
+        if key_host in self.hosts:
+            self.on_key.setdefault(key_host, Counter())[reason] += 1
         log.warning("dropped a message on %s (%s): %s", where, reason, detail)
 
+    def refused_on(self, hosts: set[str]) -> str:
+        """What was refused on these hosts' keys, for an error message ("" if nothing)."""
+        parts = [f"{host}: " + ", ".join(f"{n} {reason}" for reason, n in
+                                          sorted(self.on_key[host].items()))
+                 for host in sorted(hosts) if self.on_key.get(host)]
+        return f" (refused on their keys: {'; '.join(parts)})" if parts else ""
+
     def accept(self, key_host: str, data: bytes, k: int, waiting: set[str],
-               where: str) -> wire.Done | None:
-        """The Done in `data`, sent on the key of `key_host`, if it is a valid answer to
-        step k from a host still `waiting`; else None (counted)."""
+               where: str, attachment: bytes | None = None,
+               nonce: str = "") -> wire.Done | None:
+        """The Done in `data`, sent on the key of `key_host` (with `attachment`), if it is
+        a valid answer to step k (exchange `nonce`) from a host still `waiting`; else None
+        (counted)."""
         try:
             done = wire.decode_done(data)
         except (msgspec.DecodeError, msgspec.ValidationError) as exc:
-            self.reject("malformed", where, str(exc))
+            self.reject("malformed", where, str(exc), key_host)
             return None
+        proven = None
         if done.host not in self.hosts or key_host != done.host:
-            self.reject("foreign_host", where, done.host)
+            self.reject("foreign_host", where, done.host, key_host)
+        elif self.verify is not None and (proven := self.verify(done.host, data,
+                                                                attachment)) is None:
+            self.reject(bus_auth.BAD_PROOF, where, f"a Done {done.k} without a valid proof "
+                        f"of {done.host}", key_host)
+        elif self.verify is not None and proven != nonce:
+            self.reject(bus_auth.REPLAYED, where, f"{done.host}'s answer to exchange "
+                        f"{proven} in exchange {nonce}", key_host)
         elif done.host not in waiting:
-            self.reject("duplicate", where, f"{done.host} answered step {k} twice")
+            self.reject("duplicate", where, f"{done.host} answered step {k} twice", key_host)
         elif done.k != k:
-            self.reject("stale_step", where, f"{done.host} answered {done.k} in step {k}")
+            self.reject("stale_step", where, f"{done.host} answered {done.k} in step {k}",
+                        key_host)
         else:
             return done
         return None

@@ -24,8 +24,12 @@ from comms.security.envelope import SecurityReport
 # scenario; a host only says what its agents listen to, a new agent's first set included);
 # Spawn.limits (the vehicle's own acceleration, braking and top speed); SetDisplay;
 # the faults of nodes in Tick (paused, restart, clock_offsets_ns), damaged deliveries
-# (Delivery.damaged) and what a host's decoders refused (Done.rejected)
-PROTOCOL_VERSION = 5
+# (Delivery.damaged) and what a host's decoders refused (Done.rejected); 6: every Tick,
+# Ready and Done carries a proof of its origin in its Zenoh attachment (comms.bus_auth),
+# a Done the number of the tick it answers; a set-up query may ask for one; a host's
+# Done.rejected also says what its clock refused (tick_malformed, tick_bad_proof,
+# tick_replayed)
+PROTOCOL_VERSION = 6
 
 
 class VehicleState(msgspec.Struct, frozen=True, array_like=True):
@@ -165,7 +169,9 @@ class Done(msgspec.Struct, frozen=True, kw_only=True):
     commands: tuple[AnyCommand, ...] = ()
     listening: tuple[Listening, ...] = ()  # agents whose listen set changed in this step
     logs: tuple[AgentLog, ...] = ()
-    rejected: dict[str, int] = {}  # what the host's decoders refused (damaged frames)
+    # what the host's decoders refused (damaged frames), and since its last answer its
+    # clock (ticks that did not decode, had no valid proof, or came again: tick_*)
+    rejected: dict[str, int] = {}
     # A secured run (docs/security.md): the verdicts on the copies it screened, the frames
     # it signed. Unset (not encoded) in a run without security.
     security: SecurityReport | UnsetType = UNSET

@@ -1,13 +1,16 @@
 """The host transport over Zenoh (docs/wire.md): the only module that imports zenoh.
 
 Session set-up: an embedded peer, multicast and gossip scouting off, explicit
-endpoints only. Driver side, `ZenohTransport`: publishes step k's Tick to each host
-and waits, within a bounded wall-clock time, until every host has answered Done k; it
-also answers queries for the run's public set-up on `vtl/<run>/setup`, so that a host
-started by someone else can find the run. Host side, `HostClock`: announces itself
-until the first tick, then yields ticks and publishes answers. Anything on the run's
-keys that does not decode, or comes from a host that is not part of the run, is
-counted, logged and dropped.
+endpoints only (a run's own: a unix socket in a directory only its user may enter,
+`RunSocket`). Driver
+side, `ZenohTransport`: publishes step k's Tick to each host and waits, within a bounded
+wall-clock time, until every host has answered Done k; it also answers queries for the
+run's public set-up on `vtl/<run>/setup`, so that a host started by someone else can
+find the run. Host side, `HostClock`: announces itself until the first tick, then yields
+ticks and publishes answers. Given the hosts' keys, every message carries a proof of
+its origin in its attachment (comms.bus_auth) and each side obeys only valid ones.
+Anything on the run's keys that does not decode, comes from a host that is not part of
+the run, or has no valid proof, is counted, logged and dropped.
 """
 
 from __future__ import annotations
@@ -15,7 +18,9 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import os
 import queue
+import stat
 import tempfile
 import time
 from collections import Counter
@@ -25,7 +30,7 @@ from pathlib import Path
 import msgspec
 import zenoh
 
-from comms import wire
+from comms import bus_auth, wire
 from comms.keys import RunKeys
 from comms.transport import AnswerCheck, HostFailure
 
@@ -56,11 +61,42 @@ def open_session(listen: tuple[str, ...] = (), connect: tuple[str, ...] = ()) ->
 
 
 def run_socket_endpoint(run_id: str) -> tuple[str, Path]:
-    """A unix-socket endpoint private to one run (parallel runs never share one)."""
-    # Unix socket paths are limited to ~100 bytes: name the file by a digest of the run id.
+    """A unix-socket endpoint private to one run (parallel runs never share one): the
+    socket `bus.sock` in the run's own directory (`RunSocket` makes it, mode 0700)."""
+    # Unix socket paths are limited to ~100 bytes: name the directory by a digest of the
+    # run id.
     digest = hashlib.blake2b(run_id.encode(), digest_size=8).hexdigest()
-    path = Path(tempfile.gettempdir()) / f"vtl-{digest}.sock"
+    path = Path(tempfile.gettempdir()) / f"vtl-{digest}" / "bus.sock"
     return f"unixsock-stream/{path}", path
+
+
+class RunSocket:
+    """The directory of a run's unix socket: made fresh (never one that exists: another
+    user could have made it), entered only by this user (0700), so that no other user's
+    process can connect; removed, socket and all, by `remove()`."""
+
+    def __init__(self, run_id: str) -> None:
+        self.endpoint, self.path = run_socket_endpoint(run_id)
+        self.dir = self.path.parent
+        try:
+            os.mkdir(self.dir, 0o700)
+        except FileExistsError:
+            raise HostFailure(f"the run's socket directory {self.dir} exists already; "
+                              "remove it if it is a stale one of yours") from None
+        os.chmod(self.dir, 0o700)  # mkdir's mode is masked by the umask: never more, though
+        st = os.lstat(self.dir)
+        if st.st_uid != os.getuid() or stat.S_IMODE(st.st_mode) != 0o700:
+            raise HostFailure(f"the run's socket directory {self.dir} is not private")
+
+    def remove(self) -> None:
+        for leftover in self.dir.glob(f"{self.path.name}*"):  # the socket (and a lock file)
+            leftover.unlink(missing_ok=True)
+        try:
+            self.dir.rmdir()
+        except FileNotFoundError:
+            pass
+        except OSError as exc:
+            log.warning("could not remove the run's socket directory %s: %s", self.dir, exc)
 
 
 class ZenohTransport:
@@ -74,16 +110,25 @@ class ZenohTransport:
         timeout_s: float,
         health_check: Callable[[], str | None] = lambda: None,
         setup: bytes | None = None,
+        host_keys: Mapping[str, bytes] | None = None,
     ) -> None:
         """health_check returns a message naming a dead host, or None when all live;
-        setup, if given, is what a query on `vtl/<run>/setup` is answered with."""
+        setup, if given, is what a query on `vtl/<run>/setup` is answered with;
+        host_keys: each host's key (comms.bus_auth): ticks go out with proofs and only
+        answers with valid ones count. None: no proofs at all (a session with no
+        endpoints, in tests; a run always gives them)."""
         self.keys = keys
         self.hosts = tuple(sorted(hosts))
         self.timeout_s = timeout_s
         self.health_check = health_check
         self.rejected: Counter[str] = Counter()  # reason -> count
-        self._check = AnswerCheck(self.hosts, self.rejected)
-        self._inbox: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
+        if host_keys is not None and set(host_keys) != set(self.hosts):
+            raise ValueError("host_keys must hold a key for every host, and only for them")
+        self._host_keys = dict(host_keys) if host_keys is not None else None
+        self._check = AnswerCheck(self.hosts, self.rejected,
+                                  self._verify_done if host_keys is not None else None)
+        self._nonce = 0  # the exchange under way: every tick carries a larger one
+        self._inbox: queue.SimpleQueue[tuple[str, bytes, bytes | None]] = queue.SimpleQueue()
         self._publishers = {h: session.declare_publisher(keys.clock(h)) for h in self.hosts}
         self._subs = [
             session.declare_subscriber(keys.done_any, self._on_sample),
@@ -91,14 +136,49 @@ class ZenohTransport:
         ]
         self._queryable = None
         if setup is not None:
-            answer = setup
-            self._queryable = session.declare_queryable(
-                keys.setup, lambda query: query.reply(keys.setup, answer))
+            self._setup = setup
+            self._queryable = session.declare_queryable(keys.setup, self._on_setup_query)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        self._inbox.put((str(sample.key_expr), sample.payload.to_bytes()))
+        attachment = sample.attachment
+        self._inbox.put((str(sample.key_expr), sample.payload.to_bytes(),
+                         attachment.to_bytes() if attachment is not None else None))
 
-    def _next(self, deadline: float, waiting: set[str], what: str) -> tuple[str, bytes]:
+    def _on_setup_query(self, query: zenoh.Query) -> None:
+        """The run's set-up; to a query whose payload is `{"host": H, "nonce": N}` with a
+        proof for H over N, so that H knows it is this run's (docs/wire.md)."""
+        attachment = None
+        try:
+            ask = json.loads(query.payload.to_bytes()) if query.payload is not None else {}
+            host, nonce = ask.get("host"), str(ask.get("nonce", ""))
+            if self._host_keys is not None and host in self._host_keys:
+                attachment = bus_auth.proof(self._host_keys[host], bus_auth.SETUP,
+                                            self.keys.run_id, host, nonce, self._setup)
+                if bus_auth.verify(self._host_keys[host], bus_auth.SETUP, self.keys.run_id,
+                                   host, self._setup, attachment) is None:
+                    attachment = None  # not a nonce this protocol allows
+        except (ValueError, AttributeError, TypeError) as exc:
+            log.warning("a set-up query with a payload that is not {host, nonce}: %s", exc)
+        try:
+            query.reply(self.keys.setup, self._setup, attachment=attachment)
+        except zenoh.ZError as exc:  # the querier is gone
+            log.warning("could not answer a set-up query: %s", exc)
+
+    def _verify_done(self, host: str, data: bytes, attachment: bytes | None) -> str | None:
+        assert self._host_keys is not None
+        return bus_auth.verify(self._host_keys[host], bus_auth.DONE, self.keys.run_id, host,
+                               data, attachment)
+
+    def _put_tick(self, host: str, data: bytes) -> None:
+        if self._host_keys is None:
+            self._publishers[host].put(data)
+        else:
+            self._publishers[host].put(data, attachment=bus_auth.proof(
+                self._host_keys[host], bus_auth.TICK, self.keys.run_id, host, self._nonce,
+                data))
+
+    def _next(self, deadline: float, waiting: set[str],
+              what: str) -> tuple[str, bytes, bytes | None]:
         while True:
             problem = self.health_check()
             if problem:
@@ -108,27 +188,47 @@ class ZenohTransport:
                 names = ", ".join(sorted(waiting))
                 raise HostFailure(
                     f"host(s) {names} did not answer {what} within {self.timeout_s:g} s"
+                    f"{self._check.refused_on(waiting)}"
                 )
             try:
                 return self._inbox.get(timeout=min(_POLL_S, remaining))
             except queue.Empty:
                 continue
 
+    def _ready(self, key: str, data: bytes, attachment: bytes | None) -> wire.Ready | None:
+        """The Ready in `data` if it is a host's own, with a valid proof; else None
+        (counted)."""
+        check = self._check
+        key_host = self.keys.host_of(key)
+        try:
+            ready = wire.decode_ready(data)
+        except (msgspec.DecodeError, msgspec.ValidationError) as exc:
+            check.reject("malformed", key, str(exc), key_host)
+            return None
+        if ready.host not in self.hosts or key_host != ready.host:
+            check.reject("foreign_host", key, ready.host, key_host)
+            return None
+        if self._host_keys is not None and bus_auth.verify(
+                self._host_keys[ready.host], bus_auth.READY, self.keys.run_id,
+                ready.host, data, attachment) != "0":
+            check.reject(bus_auth.BAD_PROOF, key, f"a Ready without a valid proof of "
+                         f"{ready.host}", key_host)
+            return None
+        return ready
+
     def wait_ready(self, timeout_s: float) -> None:
         waiting = set(self.hosts)
         deadline = time.monotonic() + timeout_s
         while waiting:
-            key, data = self._next(deadline, waiting, "the start-up handshake")
-            if "/ready/" not in key:
-                continue  # a Done before the first tick cannot be ours
-            try:
-                ready = wire.decode_ready(data)
-            except msgspec.DecodeError as exc:
-                self._check.reject("malformed", key, str(exc))
+            key, data, attachment = self._next(deadline, waiting, "the start-up handshake")
+            if "/ready/" not in key:  # a Done before the first tick: no answer to anything
+                self._check.accept(self.keys.host_of(key), data, 0, set(), key, attachment,
+                                   str(self._nonce))
                 continue
-            if ready.host not in self.hosts or self.keys.host_of(key) != ready.host:
-                self._check.reject("foreign_host", key, ready.host)
-            elif ready.protocol != wire.PROTOCOL_VERSION:
+            ready = self._ready(key, data, attachment)
+            if ready is None:
+                continue
+            if ready.protocol != wire.PROTOCOL_VERSION:
                 raise HostFailure(
                     f"host {ready.host} speaks protocol {ready.protocol}, "
                     f"this driver {wire.PROTOCOL_VERSION}"
@@ -139,18 +239,22 @@ class ZenohTransport:
                  meanwhile: Callable[[], None] | None = None) -> dict[str, wire.Done]:
         """Publish the encoded ticks of step k, run `meanwhile` while the hosts work, and
         collect every host's Done k."""
+        self._nonce += 1
+        nonce = str(self._nonce)
         for host in self.hosts:
-            self._publishers[host].put(ticks[host])
+            self._put_tick(host, ticks[host])
         if meanwhile is not None:
             meanwhile()
         answers: dict[str, wire.Done] = {}
         waiting = set(self.hosts)
         deadline = time.monotonic() + self.timeout_s
         while waiting:
-            key, data = self._next(deadline, waiting, f"step {k}")
+            key, data, attachment = self._next(deadline, waiting, f"step {k}")
             if "/done/" not in key:
-                continue  # late Ready announcements
-            done = self._check.accept(self.keys.host_of(key), data, k, waiting, key)
+                self._ready(key, data, attachment)  # a late one is a host's; others counted
+                continue
+            done = self._check.accept(self.keys.host_of(key), data, k, waiting, key,
+                                      attachment, nonce)
             if done is not None:
                 answers[done.host] = done
                 waiting.discard(done.host)
@@ -158,9 +262,10 @@ class ZenohTransport:
 
     def stop(self, k: int, t_ns: int) -> None:
         """Tell every host that the run is over."""
+        self._nonce += 1
         data = wire.encode(wire.Tick(k=k, t_ns=t_ns, stop=True))
         for host in self.hosts:
-            self._publishers[host].put(data)
+            self._put_tick(host, data)
 
     def close(self) -> None:
         for sub in self._subs:
@@ -171,32 +276,70 @@ class ZenohTransport:
             self._queryable.undeclare()
 
 
-class HostClock:
-    """A host's end of the clock: iterate over ticks, answer each with a Done."""
+# What a host's clock refused, as its next Done reports it (Done.rejected): a tick that
+# did not decode, had no valid proof of the driver, or was one the host obeyed before.
+TICK_REJECTED = {"malformed": "tick_malformed", bus_auth.BAD_PROOF: "tick_bad_proof",
+                 bus_auth.REPLAYED: "tick_replayed"}
 
-    def __init__(self, session: Session, keys: RunKeys, host: str, timeout_s: float) -> None:
+
+class HostClock:
+    """A host's end of the clock: iterate over ticks, answer each with a Done.
+
+    With its key it obeys only ticks with a valid proof of the driver, each newer than
+    the last it obeyed, and proves its own Ready and Done; what it refused is counted in
+    `rejected` and reported with its next Done (`tick_*` in Done.rejected)."""
+
+    def __init__(self, session: Session, keys: RunKeys, host: str, timeout_s: float,
+                 key: bytes | None = None) -> None:
         self.keys = keys
         self.host = host
         self.timeout_s = timeout_s
+        self.key = key
         self.decode_ns = 0  # CPU time of this thread decoding ticks (vtl bench)
         self.rejected: Counter[str] = Counter()
-        self._inbox: queue.SimpleQueue[bytes] = queue.SimpleQueue()
+        self._unreported: Counter[str] = Counter()
+        self._nonce = 0  # of the last tick obeyed
+        self._inbox: queue.SimpleQueue[tuple[bytes, bytes | None]] = queue.SimpleQueue()
         self._sub = session.declare_subscriber(keys.clock(host), self._on_sample)
         self._done_pub = session.declare_publisher(keys.done(host))
         self._ready_pub = session.declare_publisher(keys.ready(host))
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        self._inbox.put(sample.payload.to_bytes())
+        attachment = sample.attachment
+        self._inbox.put((sample.payload.to_bytes(),
+                         attachment.to_bytes() if attachment is not None else None))
+
+    def _reject(self, reason: str, detail: str) -> None:
+        self.rejected[reason] += 1
+        self._unreported[TICK_REJECTED[reason]] += 1
+        log.warning("host %s dropped a tick (%s): %s", self.host, reason, detail)
+
+    def _proven(self, data: bytes, attachment: bytes | None) -> bool:
+        """Whether a tick is the driver's and newer than the last one obeyed."""
+        if self.key is None:
+            return True
+        nonce = bus_auth.verify(self.key, bus_auth.TICK, self.keys.run_id, self.host, data,
+                                attachment)
+        if nonce is None or not nonce.isdigit():
+            self._reject(bus_auth.BAD_PROOF, "no valid proof of the driver")
+            return False
+        if int(nonce) <= self._nonce:
+            self._reject(bus_auth.REPLAYED, f"exchange {nonce}, after {self._nonce}")
+            return False
+        self._nonce = int(nonce)
+        return True
 
     def ticks(self, first_tick_timeout_s: float) -> Iterator[wire.Tick]:
         """Announce readiness until the first tick, then yield ticks until the stop tick."""
         ready = wire.encode(wire.Ready(host=self.host))
+        ready_proof = (bus_auth.proof(self.key, bus_auth.READY, self.keys.run_id, self.host,
+                                      0, ready) if self.key is not None else None)
         deadline = time.monotonic() + first_tick_timeout_s
         started = False
         while True:
             if started:
-                data = self._get(self.timeout_s)
-                if data is None:
+                got = self._get(self.timeout_s)
+                if got is None:
                     raise HostFailure(
                         f"host {self.host}: no tick from the driver for {self.timeout_s:g} s"
                     )
@@ -205,31 +348,45 @@ class HostClock:
                     raise HostFailure(
                         f"host {self.host}: no first tick within {first_tick_timeout_s:g} s"
                     )
-                self._ready_pub.put(ready)
-                data = self._get(_ANNOUNCE_S)
-                if data is None:
+                self._ready_pub.put(ready, attachment=ready_proof)
+                got = self._get(_ANNOUNCE_S)
+                if got is None:
                     continue
+            data, attachment = got
             try:
                 start = time.thread_time_ns()
                 tick = wire.decode_tick(data)
                 self.decode_ns += time.thread_time_ns() - start
-            except msgspec.DecodeError as exc:
-                self.rejected["malformed"] += 1
-                log.warning("host %s dropped a malformed tick: %s", self.host, exc)
+            except (msgspec.DecodeError, msgspec.ValidationError) as exc:
+                self._reject("malformed", str(exc))
+                continue
+            if not self._proven(data, attachment):
                 continue
             started = True
             if tick.stop:
                 return
             yield tick
 
-    def _get(self, wait_s: float) -> bytes | None:
+    def _get(self, wait_s: float) -> tuple[bytes, bytes | None] | None:
         try:
             return self._inbox.get(timeout=wait_s)
         except queue.Empty:
             return None
 
     def answer(self, done: wire.Done) -> None:
-        self._done_pub.put(wire.encode(done))
+        """Publish the Done of the tick last yielded (with what was refused since the
+        last answer)."""
+        if self._unreported:
+            merged = Counter(done.rejected)
+            merged.update(self._unreported)
+            self._unreported.clear()
+            done = msgspec.structs.replace(done, rejected=dict(sorted(merged.items())))
+        data = wire.encode(done)
+        if self.key is None:
+            self._done_pub.put(data)
+        else:
+            self._done_pub.put(data, attachment=bus_auth.proof(
+                self.key, bus_auth.DONE, self.keys.run_id, self.host, self._nonce, data))
 
     def close(self) -> None:
         self._sub.undeclare()

@@ -1,28 +1,64 @@
 """An intersection controller that joins a vtl run from outside: a fixed-time light.
 
-Written against the wire protocol of docs/wire.md alone (zenoh and json, nothing of
-vtl), it plays the run's "itc" host: it finds the run, takes the junction's map and
-its timing from the run's set-up, answers every tick of the lock-step clock, shows its
-light and broadcasts it as SignalState frames. It does what vtl's own `fixed`
-controller does, so a run with it gives the same results as one with the built-in host.
+Written against the wire protocol of docs/wire.md alone (zenoh, json and the standard
+library's hmac, nothing of vtl), it plays the run's "itc" host: it finds the run, takes
+the junction's map and its timing from the run's set-up, answers every tick of the
+lock-step clock, shows its light and broadcasts it as SignalState frames. It does what
+vtl's own `fixed` controller does, so a run with it gives the same results as one with
+the built-in host. It proves every message it sends with the key the run gave it, and
+obeys only what the run proves with that key (docs/wire.md "Security").
 
-    vtl run --controller fixed --listen tcp/127.0.0.1:7447 --external-host itc
-    python examples/external_itc.py --connect tcp/127.0.0.1:7447
+    vtl run --controller fixed --listen tcp/127.0.0.1:7447 --external-host itc \
+        --set bus.key_file='"itc.key"'
+    python examples/external_itc.py --connect tcp/127.0.0.1:7447 --key-file itc.key
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
+import hmac
 import json
 import queue
+import secrets
 import sys
 import time
+from pathlib import Path
 
 import zenoh
 
-PROTOCOL = 5
+PROTOCOL = 6
 NS_PER_S = 1_000_000_000
 LISTENS = ["Beacon", "EvRequest", "EvClear"]  # what vtl's ITC listens to (radio load alike)
+
+
+class Prover:
+    """The proofs of docs/wire.md: NONCE ":" hex(HMAC-SHA256(key, "vtl/6" LF KIND LF RUN LF
+    HOST LF NONCE LF BODY)) in a message's attachment."""
+
+    def __init__(self, key: bytes, host: str) -> None:
+        self.key, self.host = key, host
+
+    def proof(self, kind: str, run_id: str, nonce: str, body: bytes) -> bytes:
+        head = "\n".join(("vtl/6", kind, run_id, self.host, nonce, "")).encode()
+        return f"{nonce}:{hmac.new(self.key, head + body, hashlib.sha256).hexdigest()}".encode()
+
+    def nonce(self, kind: str, run_id: str, body: bytes, attachment: zenoh.ZBytes | None,
+              ) -> str | None:
+        """The nonce of a valid proof of `body`, or None."""
+        if attachment is None:
+            return None
+        got = attachment.to_bytes()
+        nonce = got.split(b":", 1)[0].decode("ascii", "replace")
+        ok = hmac.compare_digest(self.proof(kind, run_id, nonce, body), got)
+        return nonce if ok else None
+
+
+def read_key(path: str) -> bytes:
+    key = bytes.fromhex(Path(path).read_text().strip())
+    if len(key) != 32:
+        raise SystemExit(f"{path}: a key is 64 hex digits")
+    return key
 
 
 def open_session(connect: str) -> zenoh.Session:
@@ -34,15 +70,30 @@ def open_session(connect: str) -> zenoh.Session:
     return zenoh.open(config)
 
 
-def find_run(session: zenoh.Session, run_id: str, timeout_s: float) -> dict:
-    """The run's set-up (RunInfo), asked of `vtl/<run>/setup` until a run answers."""
+def find_run(session: zenoh.Session, run_id: str, prover: Prover, timeout_s: float) -> dict:
+    """The run's set-up (RunInfo), asked of `vtl/<run>/setup` until a run answers with a
+    proof, made with this host's key, of the answer and of a nonce chosen here (so that
+    nobody else can make this host join a run of theirs, nor an old run's answer)."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
-        for reply in session.get(f"vtl/{run_id or '*'}/setup", timeout=1.0):
-            if reply.ok is not None:
-                return json.loads(reply.ok.payload.to_bytes())
+        nonce = secrets.token_hex(16)
+        ask = json.dumps({"host": prover.host, "nonce": nonce})
+        for reply in session.get(f"vtl/{run_id or '*'}/setup", payload=ask, timeout=1.0):
+            if reply.ok is None:
+                continue
+            body = reply.ok.payload.to_bytes()
+            try:
+                run = json.loads(body)
+                proven = prover.nonce("setup", run["run_id"], body, reply.ok.attachment)
+            except (ValueError, KeyError, TypeError):
+                continue
+            if proven == nonce:
+                return run
+            print(f"ignored a set-up answer without a valid proof (run "
+                  f"{run.get('run_id')!r}): another key?", file=sys.stderr)
         time.sleep(0.2)
-    raise SystemExit(f"no vtl run answered on vtl/{run_id or '*'}/setup in {timeout_s:g} s")
+    raise SystemExit(f"no vtl run answered on vtl/{run_id or '*'}/setup with a valid proof "
+                     f"for host {prover.host} in {timeout_s:g} s")
 
 
 def light_state(jmap: dict, green_axis: str | None, color: str) -> str:
@@ -109,39 +160,53 @@ def _ns(seconds: float) -> int:
     return round(seconds * NS_PER_S)
 
 
-def serve(session: zenoh.Session, run: dict, name: str) -> int:
+def serve(session: zenoh.Session, run: dict, prover: Prover) -> int:
     """Answer the run's ticks until it says stop; the number of steps served."""
+    name, run_id = prover.host, run["run_id"]
     spec = run["hosts"][name]
     itc = FixedTimeItc(spec)
-    prefix = f"vtl/{run['run_id']}"
-    ticks: queue.SimpleQueue[bytes] = queue.SimpleQueue()
-    sub = session.declare_subscriber(f"{prefix}/clock/{name}",
-                                     lambda sample: ticks.put(sample.payload.to_bytes()))
+    prefix = f"vtl/{run_id}"
+    ticks: queue.SimpleQueue[tuple[bytes, zenoh.ZBytes | None]] = queue.SimpleQueue()
+    sub = session.declare_subscriber(
+        f"{prefix}/clock/{name}",
+        lambda sample: ticks.put((sample.payload.to_bytes(), sample.attachment)))
     done_pub = session.declare_publisher(f"{prefix}/done/{name}")
     ready_pub = session.declare_publisher(f"{prefix}/ready/{name}")
-    ready = json.dumps({"host": name, "protocol": PROTOCOL})
-    steps, said_listens = 0, False
+    ready = json.dumps({"host": name, "protocol": PROTOCOL}).encode()
+    ready_proof = prover.proof("ready", run_id, "0", ready)
+    steps, said_listens, last_nonce = 0, False, 0
+
+    def answer(done: dict, nonce: str) -> None:
+        body = json.dumps(done).encode()
+        done_pub.put(body, attachment=prover.proof("done", run_id, nonce, body))
+
     try:
         while True:
             try:
-                data = ticks.get(timeout=0.1 if steps == 0 else 60.0)
+                data, attachment = ticks.get(timeout=0.1 if steps == 0 else 60.0)
             except queue.Empty:
                 if steps:
                     raise SystemExit("the run sent no tick for 60 s") from None
-                ready_pub.put(ready)  # announce until the first tick
+                ready_pub.put(ready, attachment=ready_proof)  # announce until the first tick
                 continue
+            nonce = prover.nonce("tick", run_id, data, attachment)
+            if nonce is None or not nonce.isdigit() or int(nonce) <= last_nonce:
+                print("ignored a tick without a valid proof of the run (or an old one)",
+                      file=sys.stderr)
+                continue
+            last_nonce = int(nonce)
             tick = json.loads(data)
             if tick.get("stop"):
                 return steps
             if tick.get("event"):  # copies for agents that react at arrival: it has none
-                done_pub.put(json.dumps({"host": name, "k": tick["k"]}))
+                answer({"host": name, "k": tick["k"]}, nonce)
                 continue
             frames, commands = itc.step(tick["t_ns"])
             done = {"host": name, "k": tick["k"], "frames": frames, "commands": commands,
                     "listening": [] if said_listens else [
                         {"agent_id": "itc", "listens": LISTENS}], "logs": []}
             said_listens = True
-            done_pub.put(json.dumps(done))
+            answer(done, nonce)
             steps += 1
     finally:
         sub.undeclare()
@@ -154,19 +219,23 @@ def main() -> int:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--connect", required=True, metavar="ENDPOINT",
                         help="the endpoint the run listens on (vtl run --listen)")
+    parser.add_argument("--key-file", required=True, metavar="FILE",
+                        help="this host's key, as the run gave it (bus.key_file, or the "
+                             "run's external-hosts.key)")
     parser.add_argument("--run-id", default="", help="which run (default: the one that answers)")
     parser.add_argument("--host", default="itc", help="the host name to play (default itc)")
     parser.add_argument("--wait", type=float, default=60.0, metavar="S",
                         help="how long to look for the run (default 60 s)")
     args = parser.parse_args()
+    prover = Prover(read_key(args.key_file), args.host)
     session = open_session(args.connect)
     try:
-        run = find_run(session, args.run_id, args.wait)
+        run = find_run(session, args.run_id, prover, args.wait)
         if run["protocol"] != PROTOCOL:
             raise SystemExit(f"the run speaks protocol {run['protocol']}, this host {PROTOCOL}")
         if args.host not in run["hosts"]:
             raise SystemExit(f"the run waits for no host {args.host!r}: {sorted(run['hosts'])}")
-        steps = serve(session, run, args.host)
+        steps = serve(session, run, prover)
     finally:
         session.close()
     print(f"served {steps} steps of run {run['run_id']} as host {args.host}")

@@ -79,6 +79,17 @@ class RecordConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
     frames_share: Probability = DEFAULT_FRAMES_SHARE
 
 
+class BusConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """How the run's bus keeps others out (docs/wire.md "Security"); never what a run
+    measures (not in the run's name). Every host proves its messages with a key of its
+    own in any case; this is the external hosts' key."""
+
+    # The external hosts' key: a file of 64 hex digits that only its owner may read.
+    # Empty: a fresh key for each run, in <run directory>/external-hosts.key while the run
+    # lasts. A file that does not exist: made with a fresh key, and kept for later runs.
+    key_file: str = ""
+
+
 # The driver model of every vehicle type (demand.car and demand.ev) that the fleet
 # implies, unless a field is set explicitly. "cav": automated driving, the defaults of
 # sim.sumo.demand.VehicleTypeConfig (no imperfection, a decision every step, one speed).
@@ -130,6 +141,7 @@ class RunConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     fault_profile: str = ""
     faults: tuple[AnyFault, ...] = ()
     record: RecordConfig = RecordConfig()
+    bus: BusConfig = BusConfig()
 
     def __post_init__(self) -> None:
         if self.controller not in controller_names():
@@ -204,7 +216,7 @@ class RunConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
         data = self.to_dict()
         for where in ("layout", "vehicle_hosts", "host_timeout_s", "listen", "external_hosts",
                       "external_timeout_s", "fault_profile",  # the faults themselves count
-                      "record"):
+                      "record", "bus"):
             data.pop(where)
         if not self.faults:
             data.pop("faults")  # runs named before fault profiles keep their names

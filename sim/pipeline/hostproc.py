@@ -1,4 +1,5 @@
-"""Entry point of a host process: `python -m sim.pipeline.hostproc SPEC.json`."""
+"""Entry point of a host process: `python -m sim.pipeline.hostproc SPEC.json`, its key
+(comms.bus_auth, hex) as the first line of its standard input (sim.pipeline.hosts)."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ from pathlib import Path
 
 import msgspec
 
+from comms import bus_auth
 from comms.transport import HostFailure
 from comms.zenoh_transport import open_session
 from sim.pipeline.hosts import HostSpec, perf_path, serve
@@ -22,9 +24,15 @@ def main(argv: list[str]) -> int:
         return 2
     spec_path = Path(argv[0])
     spec = msgspec.json.decode(spec_path.read_bytes(), type=HostSpec)
+    try:
+        key = bus_auth.parse_key(sys.stdin.readline(), "the key on standard input")
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    sys.stdin.close()
     session = open_session(connect=spec.connect)
     try:
-        perf = serve(spec, session)
+        perf = serve(spec, session, key)
     except HostFailure as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1

@@ -4,8 +4,16 @@ Either way a host is an `agents.host.AgentHost` answering the clock over Zenoh;
 only where it runs differs. `HostSpec` is everything a host needs, and nothing more:
 the ITC's host gets the ITC's configuration and the junction's map, a vehicle host the
 vehicles' configuration and the map; neither gets the channel's settings or the run's
-seed. A host process is started from its spec file alone (`python -m
-sim.pipeline.hostproc SPEC`).
+seed. A host process is started from its spec file and its key (`python -m
+sim.pipeline.hostproc SPEC`, the key's hex on its standard input).
+
+Every host has a key of its own (comms.bus_auth), made by the run and known to the
+driver and that host only. It is not in the spec (which a run also answers external
+hosts with, and leaves in its directory): a thread gets it in memory, a process through
+a pipe on its standard input, read once at its start and closed: not on its command
+line (which every user of the machine can read), nor in its environment (readable from
+/proc by the same user, and inherited by what it starts), nor in a file (which outlives
+the run, and its backups).
 """
 
 from __future__ import annotations
@@ -21,6 +29,7 @@ import msgspec
 
 from agents.host import AgentHost
 from agents.vehicle import VehicleAgentConfig
+from comms import bus_auth
 from comms.agent import Agent
 from comms.junction_map import JunctionMap
 from comms.keys import RunKeys
@@ -104,9 +113,9 @@ class HostPerf(msgspec.Struct, frozen=True, kw_only=True):
     peak_rss_mb: float | None = None
 
 
-def serve(spec: HostSpec, session: Session) -> HostPerf:
+def serve(spec: HostSpec, session: Session, key: bytes) -> HostPerf:
     host = build_host(spec)
-    clock = HostClock(session, RunKeys(spec.run_id), spec.name, spec.timeout_s)
+    clock = HostClock(session, RunKeys(spec.run_id), spec.name, spec.timeout_s, key)
     try:
         steps = host.serve(clock, FIRST_TICK_TIMEOUT_S)
     finally:
@@ -124,20 +133,22 @@ def perf_path(spec_path: Path) -> Path:
 class ThreadHosts:
     """All hosts in this process, each in its own thread, sharing the driver's session."""
 
-    def __init__(self, specs: list[HostSpec], session: Session) -> None:
+    def __init__(self, specs: list[HostSpec], session: Session,
+                 keys: dict[str, bytes]) -> None:
+        """keys: each host's key (comms.bus_auth)."""
         self._errors: dict[str, BaseException] = {}
         self._perf: dict[str, HostPerf] = {}
         self._threads = [
-            threading.Thread(target=self._run, args=(spec, session), name=f"host-{spec.name}",
-                             daemon=True)
+            threading.Thread(target=self._run, args=(spec, session, keys[spec.name]),
+                             name=f"host-{spec.name}", daemon=True)
             for spec in specs
         ]
         for thread in self._threads:
             thread.start()
 
-    def _run(self, spec: HostSpec, session: Session) -> None:
+    def _run(self, spec: HostSpec, session: Session, key: bytes) -> None:
         try:
-            self._perf[spec.name] = serve(spec, session)
+            self._perf[spec.name] = serve(spec, session, key)
         except BaseException as exc:  # reported to the driver by health_check
             self._errors[spec.name] = exc
 
@@ -156,9 +167,10 @@ class ThreadHosts:
 
 
 class ProcessHosts:
-    """Each host a separate OS process, connected to the driver over the run's endpoint."""
+    """Each host a separate OS process, connected to the driver over the run's endpoint;
+    its key goes down a pipe on its standard input."""
 
-    def __init__(self, specs: list[HostSpec], out_dir: Path) -> None:
+    def __init__(self, specs: list[HostSpec], out_dir: Path, keys: dict[str, bytes]) -> None:
         self._procs: dict[str, subprocess.Popen[bytes]] = {}
         self._logs: dict[str, Path] = {}
         self._specs: dict[str, Path] = {}
@@ -170,10 +182,17 @@ class ProcessHosts:
             log_path = out_dir / f"host-{spec.name}.log"
             self._logs[spec.name] = log_path
             with log_path.open("wb") as log_file:
-                self._procs[spec.name] = subprocess.Popen(
+                proc = subprocess.Popen(
                     [sys.executable, "-m", "sim.pipeline.hostproc", str(spec_path)],
-                    stdin=subprocess.DEVNULL, stdout=log_file, stderr=subprocess.STDOUT,
+                    stdin=subprocess.PIPE, stdout=log_file, stderr=subprocess.STDOUT,
                 )
+            self._procs[spec.name] = proc
+            assert proc.stdin is not None
+            try:  # a pipe's buffer holds a line: this never waits for the child
+                proc.stdin.write(bus_auth.key_hex(keys[spec.name]).encode() + b"\n")
+                proc.stdin.close()
+            except BrokenPipeError:  # it died at once: health_check says so
+                pass
 
     def pid(self, name: str) -> int:
         return self._procs[name].pid

@@ -33,13 +33,14 @@ from comms.keys import RunKeys
 from comms.medium import REASONS, Medium
 from comms.transport import HostFailure
 from comms.units import NS_PER_S, s_to_ns
-from comms.zenoh_transport import ZenohTransport, open_session, run_socket_endpoint
+from comms.zenoh_transport import ZenohTransport
 from itc.agent import ITC_ID
 from itc.conflicts import CONFLICT_WIDTH_M, conflict_zones
 from logs import records as rec
 from logs.metrics import Metrics, with_config
 from logs.recorder import Recorder
 from sim.config import ConfigError, RunConfig
+from sim.pipeline.bus import RunBus
 from sim.pipeline.hosts import (
     ITC_HOST,
     HostPerf,
@@ -268,27 +269,23 @@ class Run:
                             files.displays)
         recorder = self._open_log(files, driver)
         procs = cfg.layout == "procs"
-        own: tuple[str, ...] = ()  # the run's private endpoint, for its host processes
-        socket_path = None
-        if procs:
-            endpoint, socket_path = run_socket_endpoint(self.run_id)
-            socket_path.unlink(missing_ok=True)
-            own = (endpoint,)
+        bus: RunBus | None = None
         session = None
         hosts: ThreadHosts | ProcessHosts | None = None
         transport: ZenohTransport | None = None
         sim: CoSimulation | None = None
         wall_start = time.perf_counter()
         try:
-            session = open_session(listen=(*own, *cfg.listen))
-            specs = self._specs(files, own)
+            bus = RunBus(cfg, self.run_id, self.out_dir, self._notify)  # endpoints, keys, TLS
+            session = bus.open()
+            specs = self._specs(files, bus.own)
             built_in = [s for s in specs if s.name not in cfg.external_hosts]
-            hosts = ProcessHosts(built_in, self.out_dir) if procs else ThreadHosts(built_in,
-                                                                                   session)
+            hosts = (ProcessHosts(built_in, self.out_dir, bus.keys) if procs
+                     else ThreadHosts(built_in, session, bus.keys))
             self.hosts = hosts
             transport = ZenohTransport(session, self.keys, tuple(s.name for s in specs),
                                        cfg.host_timeout_s, hosts.health_check,
-                                       setup=self._run_info(specs))
+                                       setup=self._run_info(specs), host_keys=bus.keys)
             faults = self._faults(files)
             sim = CoSimulation(driver, Medium(ChannelModel(cfg.channel, cfg.seed), cfg.step_ns,
                                               faults),
@@ -327,8 +324,8 @@ class Run:
             driver.close()
             if session is not None:
                 session.close()
-            if socket_path is not None:
-                socket_path.unlink(missing_ok=True)
+            if bus is not None:
+                bus.close()  # the socket's directory, the external hosts' key if the run's
             recorder.finish()  # a complete, readable file even when the run failed
             for scene in self._scenes:
                 scene.close()

@@ -1,6 +1,7 @@
-"""A host started by someone else joins a run over TCP: examples/external_itc.py, written
-against docs/wire.md alone, plays the ITC of a `fixed` run, and the results are those
-of the run with the built-in ITC."""
+"""A host started by someone else joins a run: examples/external_itc.py, written against
+docs/wire.md alone, plays the ITC of a `fixed` run with the key the run gave it, over
+TCP, and the results are those of the run with the built-in ITC; with another key it is
+refused."""
 
 from __future__ import annotations
 
@@ -8,12 +9,16 @@ import socket
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
 import pytest
 
+from comms import bus_auth, wire
+from comms.keys import RunKeys
+from comms.zenoh_transport import open_session
 from sim.config import resolve_config
-from sim.pipeline.run import Run, RunResult
+from sim.pipeline.run import Run, RunAborted, RunResult
 from tests.sim.conftest import CliRun, comparable
 
 pytestmark = pytest.mark.slow
@@ -27,29 +32,105 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def test_the_external_itc_example_gives_the_results_of_the_built_in_one(
-        tmp_path: Path, reference: CliRun) -> None:
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    cfg = resolve_config(sets=['profile="smoke"', "drain_s=0", "seed=1",
-                               f'listen=["{endpoint}"]', 'external_hosts=["itc"]',
-                               "external_timeout_s=60"])
-    results: list[RunResult | BaseException] = []
+class RunThread:
+    """Run.execute() in a thread; its result or its error."""
 
-    def go() -> None:
+    def __init__(self, sets: list[str], out_root: Path) -> None:
+        cfg = resolve_config(sets=['profile="smoke"', "drain_s=0", "seed=1", *sets])
+        self.run = Run(cfg, out_root, notify=lambda message: None)
+        self.outcome: list[RunResult | BaseException] = []
+        self._thread = threading.Thread(target=self._go, daemon=True)
+        self._thread.start()
+
+    def _go(self) -> None:
         try:
-            results.append(Run(cfg, tmp_path).execute())
-        except BaseException as exc:  # reported below
-            results.append(exc)
+            self.outcome.append(self.run.execute())
+        except BaseException as exc:  # reported by the test
+            self.outcome.append(exc)
 
-    runner = threading.Thread(target=go, daemon=True)
-    runner.start()
-    host = subprocess.run([sys.executable, str(EXAMPLE), "--connect", endpoint, "--wait", "60"],
-                          capture_output=True, text=True, timeout=180)
-    runner.join(120)
-    assert host.returncode == 0, host.stderr
-    assert "served 500 steps" in host.stdout
-    (result,) = results
+    def join(self, timeout_s: float) -> RunResult | BaseException:
+        self._thread.join(timeout_s)
+        assert not self._thread.is_alive(), f"the run did not end within {timeout_s} s"
+        (outcome,) = self.outcome
+        return outcome
+
+
+def _example(*args: str, timeout_s: float = 180) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, str(EXAMPLE), *args], capture_output=True,
+                          text=True, timeout=timeout_s)
+
+
+def _key_file(path: Path) -> Path:
+    bus_auth.write_key_file(path, bus_auth.new_key())
+    return path
+
+
+def _same_as_the_built_in(result: RunResult | BaseException, reference: CliRun) -> None:
     assert isinstance(result, RunResult), repr(result)
     assert result.summary["config"]["external_hosts"] == ["itc"]
     assert comparable(result.summary) == comparable(reference.summary)
     assert result.summary["radio"]["rejected"] == {}
+
+
+def test_the_external_itc_example_gives_the_results_of_the_built_in_one(
+        tmp_path: Path, reference: CliRun) -> None:
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    key = _key_file(tmp_path / "itc.key")
+    run = RunThread([f'listen=["{endpoint}"]', 'external_hosts=["itc"]',
+                     "external_timeout_s=60", f'bus.key_file="{key}"'], tmp_path)
+    host = _example("--connect", endpoint, "--wait", "60", "--key-file", str(key))
+    result = run.join(120)
+    assert host.returncode == 0, host.stderr
+    assert "served 500 steps" in host.stdout
+    _same_as_the_built_in(result, reference)
+
+
+def test_without_a_key_file_the_run_makes_one_for_itself_and_removes_it(
+        tmp_path: Path) -> None:
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    run = RunThread([f'listen=["{endpoint}"]', 'external_hosts=["itc"]',
+                     "external_timeout_s=60"], tmp_path)
+    key = run.run.out_dir / "external-hosts.key"
+    deadline = time.monotonic() + 60
+    while not key.exists():
+        assert time.monotonic() < deadline, "the run wrote no key"
+        time.sleep(0.05)
+    assert key.stat().st_mode & 0o077 == 0
+    host = _example("--connect", endpoint, "--wait", "60", "--key-file", str(key))
+    result = run.join(120)
+    assert host.returncode == 0, host.stderr
+    assert isinstance(result, RunResult), repr(result)
+    assert not key.exists()  # it was for this run only
+
+
+def test_an_external_host_with_another_key_is_refused(tmp_path: Path) -> None:
+    """The example does not take the run's set-up for the run's (its proof is made with
+    the run's key), and a Ready made with another key does not let the run start: it
+    waits for its host and gives up, saying what it refused."""
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    key = _key_file(tmp_path / "itc.key")
+    wrong = _key_file(tmp_path / "wrong.key")
+    run = RunThread([f'listen=["{endpoint}"]', 'external_hosts=["itc"]',
+                     "external_timeout_s=8", f'bus.key_file="{key}"'], tmp_path)
+    host = _example("--connect", endpoint, "--wait", "5", "--key-file", str(wrong))
+    assert host.returncode != 0
+    assert "with a valid proof for host itc" in host.stderr, host.stderr
+    # A host that ignores the proof of the set-up and announces itself with its key.
+    session = open_session(connect=(endpoint,))
+    try:
+        keys = RunKeys(run.run.run_id)
+        ready = wire.encode(wire.Ready(host="itc"))
+        proof = bus_auth.proof(bus_auth.read_key_file(wrong), bus_auth.READY, keys.run_id,
+                               "itc", 0, ready)
+        pub = session.declare_publisher(keys.ready("itc"))
+        deadline = time.monotonic() + 3
+        while time.monotonic() < deadline:
+            pub.put(ready, attachment=proof)
+            time.sleep(0.1)
+        outcome = run.join(60)
+    finally:
+        session.close()
+    assert isinstance(outcome, RunAborted), repr(outcome)
+    assert "itc did not answer the start-up handshake" in str(outcome)
+    assert "refused on their keys: itc:" in str(outcome) and "bad_proof" in str(outcome)
+
