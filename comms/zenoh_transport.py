@@ -2,7 +2,7 @@
 
 Session set-up: an embedded peer, multicast and gossip scouting off, explicit
 endpoints only (a run's own: a unix socket in a directory only its user may enter,
-`RunSocket`). Driver
+`RunSocket`; others over TLS with Zenoh's access control, `BusTls`, `run_acl`). Driver
 side, `ZenohTransport`: publishes step k's Tick to each host and waits, within a bounded
 wall-clock time, until every host has answered Done k; it also answers queries for the
 run's public set-up on `vtl/<run>/setup`, so that a host started by someone else can
@@ -25,7 +25,9 @@ import tempfile
 import time
 from collections import Counter
 from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import msgspec
 import zenoh
@@ -42,10 +44,38 @@ _ANNOUNCE_S = 0.1  # how often a host repeats Ready until its first tick
 Session = zenoh.Session
 
 
-def open_session(listen: tuple[str, ...] = (), connect: tuple[str, ...] = ()) -> Session:
+@dataclass(frozen=True)
+class BusTls:
+    """Zenoh's TLS for `tls/` endpoints (docs/wire.md "Security"): the CA that signed the
+    certificates; this side's certificate and key (a listener's, or with `mtls` a
+    connecting host's own); `mtls`: the listener admits only peers with a certificate
+    the CA signed, and a connecting side shows its own."""
+
+    ca: str
+    cert: str = ""
+    key: str = ""
+    mtls: bool = True
+
+    def config(self, listening: bool) -> dict[str, Any]:
+        """transport/link/tls of a session that listens on (or connects to) tls/."""
+        out: dict[str, Any] = {"root_ca_certificate": self.ca, "enable_mtls": self.mtls}
+        for path in (self.ca, self.cert, self.key):
+            if path and not Path(path).is_file():
+                raise HostFailure(f"TLS: no file {path}")
+        if self.cert:
+            side = "listen" if listening else "connect"
+            out[f"{side}_certificate"] = self.cert
+            out[f"{side}_private_key"] = self.key
+        return out
+
+
+def open_session(listen: tuple[str, ...] = (), connect: tuple[str, ...] = (),
+                 tls: BusTls | None = None, acl: dict[str, Any] | None = None) -> Session:
     """A peer-mode session that finds others only through the given endpoints.
 
     With no endpoints at all the session talks only to itself: one process, no network.
+    tls: for `tls/` endpoints (the certificate is a listener's if `listen` has one);
+    acl: Zenoh's `access_control` section (`run_acl`).
     """
     config = zenoh.Config()
     config.insert_json5("mode", json.dumps("peer"))
@@ -53,6 +83,11 @@ def open_session(listen: tuple[str, ...] = (), connect: tuple[str, ...] = ()) ->
     config.insert_json5("scouting/gossip/enabled", "false")
     config.insert_json5("listen/endpoints", json.dumps(list(listen)))
     config.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    if tls is not None:
+        listening = any(e.startswith("tls/") for e in listen)
+        config.insert_json5("transport/link/tls", json.dumps(tls.config(listening)))
+    if acl is not None:
+        config.insert_json5("access_control", json.dumps(acl))
     try:
         return zenoh.open(config)
     except zenoh.ZError as exc:
@@ -97,6 +132,40 @@ class RunSocket:
             pass
         except OSError as exc:
             log.warning("could not remove the run's socket directory %s: %s", self.dir, exc)
+
+
+def run_acl(run_id: str, external: Mapping[str, str],
+            internal: tuple[str, ...] = ("unixsock-stream",)) -> dict[str, Any]:
+    """Zenoh's access control for the driver's session: a peer over one of the
+    `internal` link protocols (the run's own socket: its own host processes) may use the
+    run's keys; a peer whose TLS certificate's common name is external[host] may only
+    announce itself and answer as that host, hear that host's ticks and ask for the
+    run's set-up; anything else from anyone is denied (docs/wire.md "Security")."""
+    keys = RunKeys(run_id)
+    rules: list[dict[str, Any]] = [
+        {"id": "run", "permission": "allow", "flows": ["ingress", "egress"],
+         "messages": ["put", "delete", "declare_subscriber", "query", "declare_queryable",
+                      "reply"],
+         "key_exprs": [keys.everything]},
+        {"id": "driver", "permission": "allow", "flows": ["egress"],
+         "messages": ["declare_subscriber", "declare_queryable", "reply"],
+         "key_exprs": [keys.done_any, keys.ready_any, keys.setup]},
+        {"id": "setup", "permission": "allow", "flows": ["ingress"], "messages": ["query"],
+         "key_exprs": ["vtl/*/setup", keys.setup]},
+    ]
+    subjects: list[dict[str, Any]] = [{"id": "own", "link_protocols": list(internal)}]
+    policies: list[dict[str, Any]] = [{"rules": ["run"], "subjects": ["own"]}]
+    for host, name in sorted(external.items()):
+        rules.append({"id": f"host-{host}-in", "permission": "allow", "flows": ["ingress"],
+                      "messages": ["put", "declare_subscriber"],
+                      "key_exprs": [keys.ready(host), keys.done(host), keys.clock(host)]})
+        rules.append({"id": f"host-{host}-out", "permission": "allow", "flows": ["egress"],
+                      "messages": ["put"], "key_exprs": [keys.clock(host)]})
+        subjects.append({"id": f"host-{host}", "cert_common_names": [name]})
+        policies.append({"rules": [f"host-{host}-in", f"host-{host}-out", "driver", "setup"],
+                         "subjects": [f"host-{host}"]})
+    return {"enabled": True, "default_permission": "deny", "rules": rules,
+            "subjects": subjects, "policies": policies}
 
 
 class ZenohTransport:

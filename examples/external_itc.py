@@ -61,12 +61,14 @@ def read_key(path: str) -> bytes:
     return key
 
 
-def open_session(connect: str) -> zenoh.Session:
+def open_session(connect: str, tls: dict | None) -> zenoh.Session:
     config = zenoh.Config()
     config.insert_json5("mode", '"peer"')
     config.insert_json5("scouting/multicast/enabled", "false")
     config.insert_json5("scouting/gossip/enabled", "false")
     config.insert_json5("connect/endpoints", json.dumps([connect]))
+    if tls:
+        config.insert_json5("transport/link/tls", json.dumps(tls))
     return zenoh.open(config)
 
 
@@ -222,13 +224,23 @@ def main() -> int:
     parser.add_argument("--key-file", required=True, metavar="FILE",
                         help="this host's key, as the run gave it (bus.key_file, or the "
                              "run's external-hosts.key)")
+    parser.add_argument("--tls-ca", metavar="PEM", help="over tls/: the CA that signed the "
+                        "run's certificate (and this host's)")
+    parser.add_argument("--tls-cert", metavar="PEM", help="over tls/ with mutual TLS: this "
+                        "host's certificate (its common name: the host's name)")
+    parser.add_argument("--tls-key", metavar="PEM", help="... and its private key")
     parser.add_argument("--run-id", default="", help="which run (default: the one that answers)")
     parser.add_argument("--host", default="itc", help="the host name to play (default itc)")
     parser.add_argument("--wait", type=float, default=60.0, metavar="S",
                         help="how long to look for the run (default 60 s)")
     args = parser.parse_args()
+    tls = None
+    if args.tls_ca:
+        tls = {"root_ca_certificate": args.tls_ca, "enable_mtls": bool(args.tls_cert)}
+        if args.tls_cert:
+            tls.update(connect_certificate=args.tls_cert, connect_private_key=args.tls_key)
     prover = Prover(read_key(args.key_file), args.host)
-    session = open_session(args.connect)
+    session = open_session(args.connect, tls)
     try:
         run = find_run(session, args.run_id, prover, args.wait)
         if run["protocol"] != PROTOCOL:

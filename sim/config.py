@@ -82,12 +82,28 @@ class RecordConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
 class BusConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """How the run's bus keeps others out (docs/wire.md "Security"); never what a run
     measures (not in the run's name). Every host proves its messages with a key of its
-    own in any case; this is the external hosts' key."""
+    own in any case; these are the external hosts' key and the network's protection."""
 
     # The external hosts' key: a file of 64 hex digits that only its owner may read.
     # Empty: a fresh key for each run, in <run directory>/external-hosts.key while the run
     # lasts. A file that does not exist: made with a fresh key, and kept for later runs.
     key_file: str = ""
+    # Zenoh's TLS, for tls/ endpoints in `listen`: the CA certificate (PEM) that signed the
+    # run's certificate and the hosts', the run's certificate and its private key (PEM).
+    tls_ca: str = ""
+    tls_cert: str = ""
+    tls_key: str = ""
+    # A host that connects over tls/ must show a certificate the CA signed (mutual TLS).
+    mtls: bool = True
+    # Zenoh's access control in the driver's session: a peer over tls/ may use only the
+    # keys of the external host its certificate's common name names (CN = the host's
+    # name: announce itself, answer, hear its own ticks, ask for the set-up); the run's
+    # own host processes, over its private socket, the run's keys; nothing else.
+    acl: bool = False
+
+    @property
+    def tls(self) -> bool:
+        return bool(self.tls_ca or self.tls_cert or self.tls_key)
 
 
 # The driver model of every vehicle type (demand.car and demand.ev) that the fleet
@@ -182,12 +198,26 @@ class RunConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
         if self.external_hosts and not self.listen:
             raise ValueError("external_hosts need an endpoint to join on: give listen "
                              "(--listen tcp/HOST:PORT)")
+        self._check_bus()
         fault_names(self.faults)  # unique names
         if not self.network.net_file and self.itc.zone_radius_m >= self.scenario.leg_length_m:
             raise ValueError(
                 f"itc.zone_radius_m ({self.itc.zone_radius_m}) must be below "
                 f"scenario.leg_length_m ({self.scenario.leg_length_m})"
             )
+
+    def _check_bus(self) -> None:
+        bus = self.bus
+        tls_endpoints = [e for e in self.listen if e.startswith("tls/")]
+        if tls_endpoints and not (bus.tls_ca and bus.tls_cert and bus.tls_key):
+            raise ValueError(f"listen: {tls_endpoints[0]} needs bus.tls_ca, bus.tls_cert and "
+                             "bus.tls_key (the CA, the run's certificate and its key)")
+        if bus.tls and not tls_endpoints:
+            raise ValueError("bus.tls_* are for tls/ endpoints: give listen a tls/HOST:PORT")
+        if bus.acl and (not tls_endpoints or len(tls_endpoints) != len(self.listen)
+                        or not bus.mtls):
+            raise ValueError("bus.acl admits hosts by their TLS certificates: it needs "
+                             "bus.mtls and tls/ endpoints only in listen")
 
     def host_names(self) -> tuple[str, ...]:
         """The run's hosts: the ITC's, then the vehicle hosts."""

@@ -1,5 +1,5 @@
-"""A run's own bus (docs/wire.md "Security"): its endpoints, its hosts' keys, and what it
-leaves behind (nothing).
+"""A run's own bus (docs/wire.md "Security"): its endpoints, its hosts' keys, TLS and
+Zenoh's access control, and what it leaves behind (nothing).
 
 - `procs`: the driver listens on a unix socket in a directory made fresh for the run,
   that only the run's user may enter (0700), removed after the run: another user's
@@ -9,6 +9,8 @@ leaves behind (nothing).
   hosts the key of `bus.key_file`, or a fresh one written beside the run's log while it
   lasts. A process of the same user that joins cannot speak for a host, nor for the
   driver: what it sends without a valid proof is refused and counted.
+- `tls/` endpoints in `listen`: Zenoh's TLS (mutual with `bus.mtls`), and with `bus.acl`
+  its access control (comms.zenoh_transport.run_acl).
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from comms import bus_auth
-from comms.zenoh_transport import RunSocket, Session, open_session
+from comms.zenoh_transport import BusTls, RunSocket, Session, open_session, run_acl
 from sim.config import ConfigError, RunConfig
 
 EXTERNAL_KEY_FILE = "external-hosts.key"  # in the run's directory, while the run lasts
@@ -65,7 +67,11 @@ class RunBus:
         if cfg.layout == "procs":
             self.socket = RunSocket(self.run_id)
             self.own = (self.socket.endpoint,)
-        return open_session(listen=(*self.own, *cfg.listen))
+        tls = (BusTls(cfg.bus.tls_ca, cfg.bus.tls_cert, cfg.bus.tls_key, cfg.bus.mtls)
+               if cfg.bus.tls else None)
+        acl = (run_acl(self.run_id, {name: name for name in cfg.external_hosts})
+               if cfg.bus.acl else None)
+        return open_session(listen=(*self.own, *cfg.listen), tls=tls, acl=acl)
 
     def close(self) -> None:
         if self.socket is not None:

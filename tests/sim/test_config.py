@@ -103,3 +103,26 @@ def test_bad_volumes_are_one_line_errors(sets: list[str], message: str) -> None:
 def test_the_profiles_own_volumes_are_the_profile_itself() -> None:
     own = resolve_config(sets=["volumes_pcu_per_lane_h=[400, 800, 1600, 800, 400]"])
     assert own.run_name() == resolve_config().run_name()  # a sweep sees one run, not two
+
+
+_TLS = ['bus.tls_ca="ca.pem"', 'bus.tls_cert="run.pem"', 'bus.tls_key="run.key"']
+
+
+@pytest.mark.parametrize(("sets", "message"), [
+    (['listen=["tls/127.0.0.1:7447"]'], "tls/127.0.0.1:7447 needs bus.tls_ca, bus.tls_cert"),
+    (['listen=["tcp/127.0.0.1:7447"]', *_TLS], "bus.tls_.* are for tls/ endpoints"),
+    (['listen=["tls/127.0.0.1:7447", "tcp/127.0.0.1:7448"]', *_TLS, "bus.acl=true"],
+     "bus.acl .* needs bus.mtls and tls/ endpoints only"),
+    (['listen=["tls/127.0.0.1:7447"]', *_TLS, "bus.acl=true", "bus.mtls=false"],
+     "bus.acl .* needs bus.mtls"),
+])
+def test_bad_bus_options_are_one_line_errors(sets: list[str], message: str) -> None:
+    with pytest.raises(ConfigError, match=message) as info:
+        resolve_config(sets=sets)
+    assert "\n" not in str(info.value)
+
+
+def test_the_bus_options_do_not_name_the_run() -> None:
+    secured = resolve_config(sets=['listen=["tls/127.0.0.1:7447"]', *_TLS, "bus.acl=true",
+                                   'bus.key_file="itc.key"'])
+    assert secured.digest() == resolve_config().digest()

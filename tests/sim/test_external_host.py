@@ -1,7 +1,7 @@
 """A host started by someone else joins a run: examples/external_itc.py, written against
 docs/wire.md alone, plays the ITC of a `fixed` run with the key the run gave it, over
-TCP, and the results are those of the run with the built-in ITC; with another key it is
-refused."""
+TCP and over mutual TLS with Zenoh's access control, and the results are those of the run
+with the built-in ITC; with another key it is refused."""
 
 from __future__ import annotations
 
@@ -19,6 +19,7 @@ from comms.keys import RunKeys
 from comms.zenoh_transport import open_session
 from sim.config import resolve_config
 from sim.pipeline.run import Run, RunAborted, RunResult
+from tests.comms.tls_certs import make_certs
 from tests.sim.conftest import CliRun, comparable
 
 pytestmark = pytest.mark.slow
@@ -134,3 +135,21 @@ def test_an_external_host_with_another_key_is_refused(tmp_path: Path) -> None:
     assert "itc did not answer the start-up handshake" in str(outcome)
     assert "refused on their keys: itc:" in str(outcome) and "bad_proof" in str(outcome)
 
+
+def test_over_mutual_tls_with_access_control(tmp_path: Path, reference: CliRun) -> None:
+    """tls/ with the run's certificate and the host's (CN itc) from a throwaway CA, Zenoh's
+    access control on: the same results as the built-in ITC's."""
+    certs = make_certs(tmp_path / "tls", ["itc"])
+    endpoint = f"tls/localhost:{_free_port()}"
+    key = _key_file(tmp_path / "itc.key")
+    run = RunThread([f'listen=["{endpoint}"]', 'external_hosts=["itc"]',
+                     "external_timeout_s=60", f'bus.key_file="{key}"',
+                     f'bus.tls_ca="{certs.ca}"', f'bus.tls_cert="{certs.cert("run")}"',
+                     f'bus.tls_key="{certs.key("run")}"', "bus.acl=true"], tmp_path)
+    host = _example("--connect", endpoint, "--wait", "60", "--key-file", str(key),
+                    "--tls-ca", str(certs.ca), "--tls-cert", str(certs.cert("itc")),
+                    "--tls-key", str(certs.key("itc")))
+    result = run.join(120)
+    assert host.returncode == 0, host.stderr
+    assert "served 500 steps" in host.stdout
+    _same_as_the_built_in(result, reference)
