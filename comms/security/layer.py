@@ -18,6 +18,7 @@ checks before it, for receivers that run in the tick.
 
 from __future__ import annotations
 
+import base64
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
@@ -36,11 +37,18 @@ from comms.security.authority import (
 )
 from comms.security.crypto import make_crypto, unb64
 from comms.security.envelope import Certificate, Envelope, RejectedCopy, SecurityReport
-from comms.wire import Delivery
+from comms.wire import Delivery, decode_frame
 
 _encoder = msgspec.json.Encoder()
 _PURGE_EVERY_NS = 1_000_000_000
 _CACHE_LIMIT = 200_000  # entries of the certificate and frame caches, then they start anew
+
+
+def _decoded(damaged: str) -> Frame | None:
+    try:
+        return decode_frame(base64.b64decode(damaged))
+    except (msgspec.DecodeError, ValueError):
+        return None
 
 
 def frame_tbs(frame: Frame, psid: int, signer_digest: str) -> bytes:
@@ -173,12 +181,19 @@ class SecurityLayer:
                takers: frozenset[str] | set[str]) -> list[Delivery]:
         """The deliveries whose copies are accepted, for the receivers in `takers` (those
         that run in this tick); each receiver's clock is the arrival time plus its offset.
-        A damaged copy passes as it is: the host's decoder rejects it."""
+        A damaged copy that does not decode passes as it is (the host's decoder counts
+        it); one that does is checked as any other."""
         out = []
         for delivery in deliveries:
             frame = delivery.frame
+            if delivery.damaged:  # what the receiver's radio got: checked if it decodes
+                frame = _decoded(delivery.damaged)
+                if frame is None:  # it does not: the host's decoder counts it
+                    out.append(delivery)
+                    continue
+                delivery = Delivery(arrival_t_ns=delivery.arrival_t_ns, to=delivery.to,
+                                    frame=frame)  # type: ignore[arg-type]
             if frame is None:
-                out.append(delivery)
                 continue
             to = [rx for rx in delivery.to if rx in takers]
             if not to:
