@@ -8,7 +8,7 @@ Schema of each type is `frame_schema(FrameType)`.
 
 from __future__ import annotations
 
-from typing import Literal, Union
+from typing import Annotated, Literal, Union
 
 import msgspec
 from msgspec import UNSET, UnsetType
@@ -18,16 +18,28 @@ from comms.security.envelope import Envelope
 StationType = Literal["car", "ev", "rsu"]
 """What kind of station sent a frame: a car, an emergency vehicle, a road-side unit."""
 
+# The domain of a frame's numbers. JSON carries any finite number (msgspec ints up to
+# 2^64 - 1), but no quantity a station can mean exceeds these in magnitude: metres,
+# m/s, m/s^2 and degrees up to 10^6 (a thousand kilometres), times, sequence numbers and
+# revisions up to 2^62 (ns: 146 years). Beyond them a receiver's arithmetic would
+# overflow (a car 1e308 m long crosses in an infinite time), so a frame outside them does
+# not decode: whoever decodes it refuses and counts it, like any malformed frame. Inside
+# them, whether a value is plausible is for misbehaviour detection to judge.
+MAX_ABS_QUANTITY = 1e6
+MAX_ABS_INTEGER = 2**62
+Quantity = Annotated[float, msgspec.Meta(ge=-MAX_ABS_QUANTITY, le=MAX_ABS_QUANTITY)]
+Integer = Annotated[int, msgspec.Meta(ge=-MAX_ABS_INTEGER, le=MAX_ABS_INTEGER)]
+
 
 class Frame(msgspec.Struct, frozen=True, kw_only=True, tag_field="type", tag=True):
     """Header fields shared by every frame."""
 
     sender_id: str
     station_type: StationType
-    seq: int  # per-sender sequence number, from 0
-    send_t_ns: int  # sim time of transmission
-    pos_x_m: float  # sender position at send time (SUMO network coordinates)
-    pos_y_m: float
+    seq: Integer  # per-sender sequence number, from 0
+    send_t_ns: Integer  # sim time of transmission
+    pos_x_m: Quantity  # sender position at send time (SUMO network coordinates)
+    pos_y_m: Quantity
     dest: tuple[str, ...] = ()  # addressees; empty means broadcast
     # Its security envelope (application id, signer certificate, signature; added by the
     # sender's host in a secured run, docs/security.md). Unset: not encoded at all, so an
@@ -38,15 +50,15 @@ class Frame(msgspec.Struct, frozen=True, kw_only=True, tag_field="type", tag=Tru
 class Beacon(Frame, frozen=True, kw_only=True):
     """Periodic status message (BSM/CAM-like), 10 Hz by default."""
 
-    heading_deg: float  # SUMO convention: 0 = north, clockwise
-    speed_mps: float
-    accel_mps2: float
+    heading_deg: Quantity  # SUMO convention: 0 = north, clockwise
+    speed_mps: Quantity
+    accel_mps2: Quantity
     lane_id: str
-    dist_to_stop_m: float  # distance to the stop line ahead; -1 when not on an approach
+    dist_to_stop_m: Quantity  # distance to the stop line ahead; -1 when not on an approach
     next_edge_id: str  # edge the vehicle intends to take after the junction ("" if none)
     turn: str  # intended movement at the junction: "s", "l", "r", "" if unknown
-    length_m: float
-    reservation_rev: int = -1  # revision of the reservation the vehicle holds (-1: none)
+    length_m: Quantity
+    reservation_rev: Integer = -1  # revision of the reservation the vehicle holds (-1: none)
 
 
 class Reservation(Frame, frozen=True, kw_only=True):
@@ -57,32 +69,32 @@ class Reservation(Frame, frozen=True, kw_only=True):
     """
 
     platoon_id: str
-    arrive_t_ns: int  # reserved time of the leader at the stop line
-    clear_t_ns: int  # time by which the platoon has left the junction
-    target_speed_mps: float  # the leader's speed to arrive at arrive_t_ns
-    valid_until_ns: int  # after this the reservation is void (vehicle must stop)
-    revision: int = 0  # unique and increasing per ITC: the newest one a vehicle hears wins
-    headway_ns: int = 0  # between members at the stop line
-    late_tolerance_ns: int = 0  # a member may enter this long after its own time
+    arrive_t_ns: Integer  # reserved time of the leader at the stop line
+    clear_t_ns: Integer  # time by which the platoon has left the junction
+    target_speed_mps: Quantity  # the leader's speed to arrive at arrive_t_ns
+    valid_until_ns: Integer  # after this the reservation is void (vehicle must stop)
+    revision: Integer = 0  # unique and increasing per ITC: the newest one a vehicle hears wins
+    headway_ns: Integer = 0  # between members at the stop line
+    late_tolerance_ns: Integer = 0  # a member may enter this long after its own time
     # The lowest speed at the stop line the slot counts on (its exit bounds): a member
     # that is never early reaches the line no slower (kinematics.line_speed_floor).
-    min_line_speed_mps: float = 0.0
+    min_line_speed_mps: Quantity = 0.0
 
 
 class EvRequest(Frame, frozen=True, kw_only=True):
     """An emergency vehicle asks for priority."""
 
     lane_id: str
-    dist_to_stop_m: float
+    dist_to_stop_m: Quantity
     next_edge_id: str
-    eta_ns: int  # expected arrival time at the stop line
+    eta_ns: Integer  # expected arrival time at the stop line
 
 
 class EvAck(Frame, frozen=True, kw_only=True):
     """The controller (ITC or VTL leader) acknowledges an EvRequest."""
 
     ev_id: str
-    request_seq: int
+    request_seq: Integer
 
 
 class EvClear(Frame, frozen=True, kw_only=True):
@@ -96,8 +108,8 @@ class SignalState(Frame, frozen=True, kw_only=True):
 
     tls_id: str
     state: str  # SUMO link-state string, one character per link index
-    phase: int
-    next_change_t_ns: int  # -1 when unknown
+    phase: Integer
+    next_change_t_ns: Integer  # -1 when unknown
     # vtl-pic: the vehicle that runs this virtual light (the sender, or its successor
     # during a hand-over); "" for a physical light.
     leader_id: str = ""

@@ -210,6 +210,7 @@ def decode_frame(data: bytes) -> AnyFrame:
 
 _encoder = msgspec.json.Encoder()
 _frames_decoder = msgspec.json.Decoder(list[AnyFrame])
+_raw_list_decoder = msgspec.json.Decoder(list[msgspec.Raw])
 _frame_decoder = msgspec.json.Decoder(AnyFrame)
 _tick_decoder = msgspec.json.Decoder(Tick)
 _done_decoder = msgspec.json.Decoder(Done)
@@ -239,6 +240,12 @@ def pack_frames(frames: list[AnyFrame] | tuple[AnyFrame, ...]) -> msgspec.Raw:
 def unpack_frames(raw: msgspec.Raw | bytes) -> list[AnyFrame]:
     """The frames of a Done; raises msgspec.DecodeError (or ValidationError) if malformed."""
     return _frames_decoder.decode(raw)
+
+
+def split_frames(raw: msgspec.Raw | bytes) -> list[msgspec.Raw]:
+    """The items of a Done's frame list, each undecoded (to decode one by one when the
+    list does not decode as a whole); raises msgspec.DecodeError if it is no JSON array."""
+    return _raw_list_decoder.decode(raw)
 
 
 def decode_ready(data: bytes) -> Ready:

@@ -17,14 +17,14 @@ import msgspec
 from msgspec import UNSET
 
 from comms import wire
-from comms.frames import Frame
+from comms.frames import AnyFrame, Frame
 from comms.security.envelope import SecurityReport
 from sim.pipeline.roster import Roster
 
 log = logging.getLogger(__name__)
 
 # Why an answer's part was not accepted (summary radio.rejected, /v2x/rejected).
-MALFORMED_FRAMES = "malformed_frames"  # a frame list that does not decode
+MALFORMED_FRAMES = "malformed_frames"  # a frame (or a frame list) that does not decode
 FOREIGN_SENDER = "foreign_sender"  # a frame whose sender is not an agent of that host
 FOREIGN_COMMAND = "foreign_command"  # a command for a vehicle (or light) not the host's
 FOREIGN_LISTENER = "foreign_listener"  # a listen set for an agent not the host's
@@ -83,21 +83,39 @@ def collect_answers(dones: Mapping[str, wire.Done], roster: Roster,
 
 
 def _take_frames(host: str, done: wire.Done, roster: Roster, out: Answers) -> None:
-    """The frames of one host's Done; a malformed list or a foreign sender is rejected."""
-    try:
-        frames = wire.unpack_frames(done.frames)
-    except (msgspec.DecodeError, msgspec.ValidationError) as exc:
-        log.warning("host %s sent malformed frames in step %d: %s", host, done.k, exc)
-        out.rejected[MALFORMED_FRAMES] += 1
-        return
+    """The frames of one host's Done; a malformed frame or a foreign sender is rejected."""
+    frames, whole = _decoded_frames(host, done, out)
     own = [f for f in frames if roster.hosts_agent(host, f.sender_id)]
     out.rejected[FOREIGN_SENDER] += len(frames) - len(own)
     if own:
         # As received when all are accepted: the recorder stores them without re-encoding.
-        raw = bytes(done.frames).strip()[1:-1] if len(own) == len(frames) else (
+        raw = bytes(done.frames).strip()[1:-1] if whole and len(own) == len(frames) else (
             wire.encode_frames(own)[1:-1])
         out.frames_json.append(raw)
         out.frames.extend(own)
+
+
+def _decoded_frames(host: str, done: wire.Done, out: Answers,
+                    ) -> tuple[list[AnyFrame], bool]:
+    """The frames of a Done that decode, and whether all did. When the list does not
+    decode as a whole, its frames are decoded one by one: a malformed frame (one outside
+    the frames' domain, say) is counted and dropped alone, not with its host's others."""
+    try:
+        return wire.unpack_frames(done.frames), True
+    except msgspec.DecodeError as exc:  # ValidationError is one too
+        log.warning("host %s sent malformed frames in step %d: %s", host, done.k, exc)
+    try:
+        items = wire.split_frames(done.frames)
+    except msgspec.DecodeError:  # not even a list of JSON values
+        out.rejected[MALFORMED_FRAMES] += 1
+        return [], False
+    frames = []
+    for item in items:
+        try:
+            frames.append(wire.decode_frame(item))
+        except msgspec.DecodeError:
+            out.rejected[MALFORMED_FRAMES] += 1
+    return frames, False
 
 
 def _may_command(host: str, cmd: wire.AnyCommand, roster: Roster,

@@ -10,6 +10,8 @@ import pytest
 from comms import wire
 from comms.frames import (
     FRAME_TYPES,
+    MAX_ABS_INTEGER,
+    MAX_ABS_QUANTITY,
     AnyFrame,
     Beacon,
     Frame,
@@ -159,3 +161,25 @@ def test_json_schema_of_each_frame_type(name: str) -> None:
     # Every key of an encoded example is described by the schema.
     example = next(x for x in EXAMPLES if frame_type_name(x) == name)
     assert set(json.loads(wire.encode(example))) <= set(body["properties"])
+
+
+@pytest.mark.parametrize(("field", "value"), [
+    ("length_m", 1e308), ("pos_x_m", -1.01e6), ("speed_mps", float("inf")),
+    ("seq", 2**63 - 1), ("send_t_ns", 2**62 + 1), ("reservation_rev", -(2**63)),
+])
+def test_a_frame_with_a_number_outside_the_domain_does_not_decode(field: str, value: float) -> None:
+    data = wire.encode(msgspec.structs.replace(f.beacon(), **{field: value}))
+    with pytest.raises(msgspec.ValidationError):
+        wire.decode_frame(data)
+    with pytest.raises(msgspec.ValidationError):
+        wire.unpack_frames(b"[" + data + b"]")
+
+
+def test_a_frame_at_the_edges_of_the_domain_decodes() -> None:
+    edge = msgspec.structs.replace(f.beacon(), length_m=MAX_ABS_QUANTITY,
+                                   pos_x_m=-MAX_ABS_QUANTITY, seq=MAX_ABS_INTEGER,
+                                   send_t_ns=-MAX_ABS_INTEGER)
+    assert wire.decode_frame(wire.encode(edge)) == edge
+    schema = frame_schema(Beacon)["$defs"]["Beacon"]["properties"]
+    assert schema["length_m"]["maximum"] == MAX_ABS_QUANTITY  # the domain is in the schema
+

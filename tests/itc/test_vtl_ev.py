@@ -684,3 +684,24 @@ def test_by_default_ev_priority_starts_in_the_zone() -> None:
     junction, before = _ev_beyond_the_zone(CFG)
     assert CFG.ev_lane_priority_m == 0.0
     assert junction.latest("a") == before  # the lane keeps its turn
+
+
+def test_a_car_at_the_edge_of_the_frames_domain_is_planned_and_the_plan_goes_out() -> None:
+    """A beacon of a car 1e308 m long used to decode and crash the planner (an infinite
+    crossing time: OverflowError); such a frame no longer decodes (comms.frames'
+    domain), and a car at the domain's edge, 10^6 m long, gets a slot that goes out."""
+    from comms import wire
+    from comms.agent import StepInput
+    from comms.frames import MAX_ABS_QUANTITY
+    from sim.controllers import controller_spec
+
+    itc = controller_spec("vtl-ev").itc_agent(JMAP, ItcConfig(), STEP, f.FLEET)
+    sent: list[Frame] = []
+    for k in range(30):
+        t = k * STEP
+        beacon = f.beacon("v1", seq=k, t_ns=t, dist_to_stop_m=60.0 - k,
+                          length_m=MAX_ABS_QUANTITY)
+        sent += itc.step(StepInput(k, t, None, (beacon,))).frames
+    grants = [x for x in sent if isinstance(x, Reservation)]
+    assert grants and grants[0].dest == ("v1",)
+    assert wire.unpack_frames(wire.encode_frames(sent)) == sent

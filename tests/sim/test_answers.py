@@ -1,0 +1,45 @@
+"""The check of a step's answers (sim.pipeline.answers): a malformed frame is counted and
+dropped alone, the host's other frames are kept and recorded as they were sent."""
+
+from __future__ import annotations
+
+import msgspec
+
+from comms import wire
+from sim.pipeline.answers import FOREIGN_SENDER, MALFORMED_FRAMES, collect_answers
+from sim.pipeline.roster import FixedAgent, Roster
+from tests import factories as f
+
+
+def _roster() -> Roster:
+    roster = Roster([FixedAgent("itc", "itc", (0.0, 0.0))], ["vehicles"])
+    roster.admit([f.spawn("v1"), f.spawn("v2")])
+    return roster
+
+
+def _answer(frames: bytes) -> wire.Done:
+    return wire.Done(host="vehicles", k=1, frames=msgspec.Raw(frames))
+
+
+def test_a_frame_outside_the_domain_is_dropped_alone() -> None:
+    good = [f.beacon("v1", seq=1), f.beacon("v2", seq=1)]
+    bad = msgspec.structs.replace(f.beacon("v2", seq=2), length_m=1e308)
+    frames = b"[" + b",".join(wire.encode(x) for x in (good[0], bad, good[1])) + b"]"
+    answers = collect_answers({"vehicles": _answer(frames)}, _roster(), frozenset({"itc"}))
+    assert answers.frames == good
+    assert answers.rejected == {MALFORMED_FRAMES: 1}
+    recorded = b"[" + b",".join(answers.frames_json) + b"]"
+    assert wire.unpack_frames(recorded) == good  # the recorder's bytes: the kept frames
+
+
+def test_a_list_that_is_no_list_is_one_malformed_answer() -> None:
+    for frames in (b'{"a": 1}', b"[1, {", b"7"):
+        answers = collect_answers({"vehicles": _answer(frames)}, _roster(), frozenset())
+        assert answers.rejected == {MALFORMED_FRAMES: 1} and not answers.frames
+
+
+def test_the_frames_of_a_whole_list_are_recorded_as_sent() -> None:
+    frames = wire.encode_frames([f.beacon("v1", seq=1), f.beacon("itc", seq=1)])
+    answers = collect_answers({"vehicles": _answer(frames)}, _roster(), frozenset())
+    assert answers.rejected == {FOREIGN_SENDER: 1}
+    assert wire.unpack_frames(b"[" + b",".join(answers.frames_json) + b"]") == answers.frames
