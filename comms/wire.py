@@ -197,10 +197,15 @@ class RunInfo(msgspec.Struct, frozen=True, kw_only=True):
 
 
 def damage(data: bytes) -> str:
-    """A frame's bytes as a damaged copy carries them: one byte in the middle replaced by
-    0xFF, which is never valid in UTF-8 JSON, base64-encoded for the tick."""
+    """A frame's bytes as a damaged copy carries them, base64-encoded for the tick: the
+    byte in the middle and the last one (the object's closing brace) replaced by 0xFF.
+    The middle byte alone is not enough: in a key the decoder skips as unknown (a field
+    with a default: "signature" of a certificate, "dest"), msgspec does not look at it,
+    and the damaged copy decoded as a changed frame. An object that never closes does
+    not decode."""
     mid = len(data) // 2
-    return base64.b64encode(data[:mid] + b"\xff" + data[mid + 1:]).decode("ascii")
+    damaged = data[:mid] + b"\xff" + data[mid + 1:-1] + b"\xff"
+    return base64.b64encode(damaged).decode("ascii")
 
 
 def decode_frame(data: bytes) -> AnyFrame:

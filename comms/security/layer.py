@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import msgspec
 from msgspec import UNSET
 
-from comms.frames import Frame
+from comms.frames import AnyFrame, Frame
 from comms.security import policy as p
 from comms.security.authority import (
     CA_UNTIL_NS,
@@ -44,7 +44,7 @@ _PURGE_EVERY_NS = 1_000_000_000
 _CACHE_LIMIT = 200_000  # entries of the certificate and frame caches, then they start anew
 
 
-def _decoded(damaged: str) -> Frame | None:
+def _decoded(damaged: str) -> AnyFrame | None:
     try:
         return decode_frame(base64.b64decode(damaged))
     except (msgspec.DecodeError, ValueError):

@@ -13,7 +13,7 @@ from comms.security import policy as p
 from comms.security.authority import Authority, hashed_id8
 from comms.security.layer import SecurityLayer
 from comms.security.policy import SecurityConfig
-from comms.wire import Delivery, encode
+from comms.wire import Delivery, damage, encode
 from tests import factories as f
 
 MODES = ("signed", "modelled")
@@ -162,3 +162,20 @@ def test_an_unsecured_frame_is_as_it_always_was() -> None:
     assert envelope.signer.issuer == hashed_id8(
         Authority(SecurityConfig(mode="signed"), 1).pseudonym_ca.certificate)
     assert msgspec.structs.replace(signed, security=msgspec.UNSET) == frame
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_a_damaged_copy_that_still_decodes_is_screened(mode: str) -> None:
+    """A copy's damaged bytes that happen to decode (a mutated tick's; the `corrupt`
+    fault's never do) are what the receiver got: screened like any copy, not passed
+    round the screen to the host's decoder. One that does not decode is the host's."""
+    rsu, vehicles = _layers(mode)
+    unsigned = f.beacon("v1", seq=1, t_ns=S)
+    signed = _signed(vehicles, f.beacon("v1", seq=2, t_ns=S))
+    copies = [Delivery(arrival_t_ns=S + MS, to=("itc",),
+                       damaged=base64.b64encode(encode(x)).decode()) for x in (unsigned, signed)]
+    broken = Delivery(arrival_t_ns=S + MS, to=("itc",), damaged=damage(encode(signed)))
+    out = rsu.screen([*copies, broken], {}, {"itc"})
+    assert [d.frame for d in out[:1]] == [signed] and out[1:] == [broken]
+    report = rsu.report()
+    assert report.verdicts == {p.ACCEPTED: 1, p.UNSIGNED: 1}

@@ -183,3 +183,23 @@ def test_a_frame_at_the_edges_of_the_domain_decodes() -> None:
     schema = frame_schema(Beacon)["$defs"]["Beacon"]["properties"]
     assert schema["length_m"]["maximum"] == MAX_ABS_QUANTITY  # the domain is in the schema
 
+
+@pytest.mark.parametrize("frame", EXAMPLES, ids=frame_type_name)
+def test_a_damaged_copy_never_decodes_wherever_the_damage(frame: Frame) -> None:
+    """wire.damage replaces the middle byte and the closing brace; with the brace, no
+    byte's damage decodes. The middle byte alone did, in a key msgspec skips unread."""
+    import base64
+
+    data = wire.encode(msgspec.structs.replace(frame, dest=("v1",)))
+    alone = 0
+    for i in range(len(data) - 1):
+        with pytest.raises(msgspec.DecodeError):
+            wire.decode_frame(data[:i] + b"\xff" + data[i + 1:-1] + b"\xff")
+        try:
+            wire.decode_frame(data[:i] + b"\xff" + data[i + 1:])
+            alone += 1
+        except msgspec.DecodeError:
+            pass
+    assert alone > 0  # "dest" is a key with a default: its damage went unseen
+    with pytest.raises(msgspec.DecodeError):
+        wire.decode_frame(base64.b64decode(wire.damage(data)))
