@@ -1,79 +1,28 @@
-"""Hypothesis strategies for the fuzzing suite: valid messages of the wire, their bytes
-mutated, their JSON mutated field by field, and frames that decode but say anything."""
+"""What the fuzzing suite feeds: valid messages of the wire, their bytes mutated, their
+JSON mutated field by field, and frames that decode but say anything. Hypothesis draws a
+seed per example, and a batch of cases follows from it with these fast mutators (a case
+costs microseconds, not the milliseconds of a hypothesis draw)."""
 
 from __future__ import annotations
 
 import random
-from typing import Any, Literal, get_args, get_origin
+from typing import Annotated, Any, Literal, get_args, get_origin, get_type_hints
 
 import msgspec
 from hypothesis import HealthCheck, settings
-from hypothesis import strategies as st
 
 from comms import wire
-from comms.frames import FRAME_TYPES, Frame
-from comms.kinematics import VehicleLimits
+from comms.frames import FRAME_TYPES, MAX_ABS_INTEGER, MAX_ABS_QUANTITY, Frame
 from tests import factories as f
 
 STEP = f.STEP_NS
+MAX_F = MAX_ABS_QUANTITY
+MAX_I = MAX_ABS_INTEGER
 IDS = ("itc", "v1", "v2", "ev1", "x9", "", "v1 ", "ïd", "a" * 80)
 LANES = ("N_in_0", "E_in_0", "S_in_0", "W_in_0", ":C_3_0", "N_out_0", "", "nowhere_7",
          "N_in", "_0")
 EDGES = ("N_in", "S_out", "E_out", "W_out", "N_out", "", "ghost")
 STATES = ("GGgrrrGGgrrr", "rrrGGgrrrGGg", "yyyyyyyyyyyy", "rrrrrrrrrrrr", "", "G", "x" * 40)
-
-# Numbers as a mutated frame may carry them: ordinary, extreme, infinite (a JSON 1e999).
-FLOATS = st.one_of(
-    st.floats(-1e4, 1e4, allow_nan=False),
-    st.sampled_from([0.0, -0.0, -1.0, 1e-300, 1e300, -1e300, float("inf"), float("-inf")]),
-    st.floats(allow_nan=False),
-)
-INTS = st.one_of(st.integers(-10, 10**12), st.sampled_from([-1, 0, 2**63 - 1, -(2**63)]),
-                 st.integers(-(2**63), 2**63 - 1))
-TEXT = st.one_of(st.sampled_from(IDS + LANES + EDGES + STATES), st.text(max_size=20))
-
-
-def _field_strategy(name: str, annotation: Any) -> st.SearchStrategy[Any]:
-    if name == "security":
-        return st.just(msgspec.UNSET)
-    if annotation is float:
-        return FLOATS
-    if annotation is int:
-        return INTS
-    if annotation is str:
-        if name.endswith("lane_id"):
-            return st.one_of(st.sampled_from(LANES), TEXT)
-        if name.endswith("edge_id"):
-            return st.one_of(st.sampled_from(EDGES), TEXT)
-        if name == "state":
-            return st.one_of(st.sampled_from(STATES), TEXT)
-        if name == "turn":
-            return st.sampled_from(("s", "l", "r", "", "u", "sl"))
-        return st.one_of(st.sampled_from(IDS), TEXT)
-    if get_origin(annotation) is Literal:
-        return st.sampled_from(get_args(annotation))
-    if get_origin(annotation) is tuple:
-        return st.lists(st.sampled_from(IDS), max_size=4).map(tuple)
-    raise AssertionError(f"no strategy for {name}: {annotation}")
-
-
-def _builds(cls: type[Frame]) -> st.SearchStrategy[Frame]:
-    hints = {fi.name: _field_strategy(fi.name, fi.type) for fi in msgspec.structs.fields(cls)}
-    return st.fixed_dictionaries(hints).map(lambda kw: cls(**kw))
-
-
-# Any frame that decodes: every type, any field values of the right types.
-FRAMES: st.SearchStrategy[Frame] = st.one_of(*(_builds(c) for c in FRAME_TYPES.values()))
-
-# Values a JSON field may be mutated to.
-JSON_VALUES = st.recursive(
-    st.one_of(st.none(), st.booleans(), st.integers(-(2**70), 2**70),
-              st.floats(allow_nan=False, allow_infinity=False), st.text(max_size=12)),
-    lambda inner: st.one_of(st.lists(inner, max_size=3),
-                            st.dictionaries(st.text(max_size=6), inner, max_size=3)),
-    max_leaves=6,
-)
-
 
 def _seed_frames() -> list[Frame]:
     return [f.beacon("v1", seq=3, t_ns=STEP), f.reservation(("v1", "v2"), seq=1, t_ns=STEP),
@@ -112,76 +61,12 @@ DECODERS = {
 }
 
 
-@st.composite
-def mutated_bytes(draw: st.DrawFn, data: bytes) -> bytes:
-    """Bytes of a message with a few flips, insertions, deletions, a cut or a splice."""
-    out = bytearray(data)
-    for _ in range(draw(st.integers(1, 4))):
-        op = draw(st.sampled_from(("flip", "set", "insert", "delete", "cut", "splice")))
-        i = draw(st.integers(0, max(len(out) - 1, 0)))
-        if op == "flip" and out:
-            out[i] ^= 1 << draw(st.integers(0, 7))
-        elif op == "set" and out:
-            out[i] = draw(st.sampled_from(b'{}[]",:0-e.9 nt\\\xff\x00'))
-        elif op == "insert":
-            out[i:i] = draw(st.sampled_from([b",", b'"x":1', b"[", b"}", b"1e999", b"null",
-                                             b'"', b"\\u0000", b"-", b"\xc3"]))
-        elif op == "delete":
-            del out[i:i + draw(st.integers(1, 8))]
-        elif op == "cut":
-            del out[i:]
-        elif op == "splice":
-            out[i:i + draw(st.integers(0, 6))] = draw(st.binary(max_size=8))
-    return bytes(out)
-
-
-@st.composite
-def mutated_json(draw: st.DrawFn, data: bytes) -> bytes:
-    """A message's JSON with a value somewhere replaced, a key removed or one added."""
-    doc = msgspec.json.decode(data)
-    node: Any = doc
-    for _ in range(draw(st.integers(0, 5))):  # walk down a random path
-        if isinstance(node, dict) and node:
-            key = draw(st.sampled_from(sorted(node)))
-            if isinstance(node[key], dict | list) and node[key]:
-                node = node[key]
-                continue
-        elif isinstance(node, list) and node:
-            child = node[draw(st.integers(0, len(node) - 1))]
-            if isinstance(child, dict | list) and child:
-                node = child
-                continue
-        break
-    op = draw(st.sampled_from(("set", "set", "delete", "add")))
-    if isinstance(node, dict) and node:
-        key = draw(st.sampled_from(sorted(node)))
-        if op == "delete":
-            del node[key]
-        elif op == "add":
-            node[draw(st.text(max_size=8))] = draw(JSON_VALUES)
-        else:
-            node[key] = draw(JSON_VALUES)
-    elif isinstance(node, list) and node:
-        i = draw(st.integers(0, len(node) - 1))
-        if op == "delete":
-            del node[i]
-        else:
-            node[i] = draw(JSON_VALUES)
-    return msgspec.json.encode(doc)
-
-
-def limits() -> VehicleLimits:
-    return f.CAR
-
-
 def fast(n: int) -> settings:
     """n examples, derandomized (CI sees the same cases every time), no deadline."""
     return settings(max_examples=n, deadline=None, database=None, derandomize=True,
                     suppress_health_check=list(HealthCheck))
 
 
-# -- fast mutators: one hypothesis example draws a seed, and a batch of cases follows from
-# it (a case costs microseconds, not the milliseconds of a hypothesis draw)
 _INSERTS = (b",", b'"x":1', b"[", b"}", b"1e999", b"null", b'"', b"\\u0000", b"-", b"\xc3",
             b"{}", b"[]", b"true", b'"rsu"', b"-9223372036854775809", b"1.5")
 _SET = b'{}[]",:0-e.9 nt\\\xff\x00'
@@ -210,7 +95,8 @@ def mutate(rng: random.Random, data: bytes) -> bytes:
 
 _JSON_LEAVES: tuple[Any, ...] = (None, True, False, 0, -1, 1, 2**63, -(2**63), 0.5,
                                  -1e300, 1e300, "", "x", "rsu", "ev", "car", "Beacon", [], {},
-                                 [1], {"type": "Beacon"}, "GGgrrr", 10**18)
+                                 [1], {"type": "Beacon"}, "GGgrrr", 10**18, 2**64 - 1,
+                                 MAX_I, MAX_I + 1, MAX_F, -MAX_F * 1.5)
 
 
 def mutate_json(rng: random.Random, data: bytes) -> bytes:
@@ -243,40 +129,100 @@ def mutate_json(rng: random.Random, data: bytes) -> bytes:
     return msgspec.json.encode(doc)
 
 
-_RNG_FLOATS = (0.0, -0.0, -1.0, 1e-300, 1e300, -1e300, float("inf"), float("-inf"), 5.0, 40.0,
-               -50.0, 13.9, 200.0, 1e9)
-_RNG_INTS = (-1, 0, 1, 3, 2**63 - 1, -(2**63), 10**9, 10**12, 10**18, -(10**18))
+# Numbers as a frame may carry them: ordinary ones, the edges of the frames' domain
+# (comms.frames: what decodes) and, with `beyond`, past it (what must not).
+_IN_FLOATS = (0.0, -0.0, -1.0, 1e-300, 5.0, 40.0, -50.0, 13.9, 200.0, MAX_F, -MAX_F,
+              MAX_F * (1 - 1e-12), 0.5 * MAX_F)
+_OUT_FLOATS = (1e300, -1e300, float("inf"), float("-inf"), MAX_F * 1.01, 1.7976931348623157e308)
+_IN_INTS = (-1, 0, 1, 3, 10**9, 10**12, 10**18, -(10**18), MAX_I, -MAX_I, MAX_I - 1)
+_OUT_INTS = (2**63 - 1, -(2**63), 2**64 - 1, MAX_I + 1)
 
 
-def _maker(name: str, annotation: Any) -> Any:
+def _base(annotation: Any) -> Any:
+    """A field's type without its constraints (Annotated[float, Meta(...)] -> float)."""
+    return get_args(annotation)[0] if get_origin(annotation) is Annotated else annotation
+
+
+def _maker(name: str, annotation: Any, beyond: bool) -> Any:
     """How to draw a value of one field (rng -> value)."""
+    kind = _base(annotation)
     if name == "security":
         return lambda rng: msgspec.UNSET
-    if annotation is float:
-        return lambda rng: (rng.choice(_RNG_FLOATS) if rng.random() < 0.5
+    if kind is float:
+        floats = _IN_FLOATS + (_OUT_FLOATS if beyond else ())
+        return lambda rng: (rng.choice(floats) if rng.random() < 0.5
                             else rng.uniform(-1e4, 1e4))
-    if annotation is int:
-        return lambda rng: (rng.choice(_RNG_INTS) if rng.random() < 0.5
+    if kind is int:
+        ints = _IN_INTS + (_OUT_INTS if beyond else ())
+        return lambda rng: (rng.choice(ints) if rng.random() < 0.5
                             else rng.randint(-10, 10**11))
-    if annotation is str:
+    if kind is str:
         pool = (LANES if name.endswith("lane_id") else EDGES if name.endswith("edge_id") else
                 STATES if name == "state" else ("s", "l", "r", "", "u") if name == "turn"
                 else IDS)
         return lambda rng: rng.choice(pool)
-    if get_origin(annotation) is Literal:
-        options = get_args(annotation)
+    if get_origin(kind) is Literal:
+        options = get_args(kind)
         return lambda rng: rng.choice(options)
-    if get_origin(annotation) is tuple:
+    if get_origin(kind) is tuple:
         return lambda rng: tuple(rng.choice(IDS) for _ in range(rng.randrange(4)))
     raise AssertionError(f"no value for {name}: {annotation}")
 
 
-_MAKERS = {name: [(fi.name, _maker(fi.name, fi.type)) for fi in msgspec.structs.fields(cls)]
-           for name, cls in FRAME_TYPES.items()}
+def _makers(beyond: bool) -> dict[str, list[tuple[str, Any]]]:
+    return {name: [(n, _maker(n, t, beyond)) for n, t in get_type_hints(
+        cls, include_extras=True).items() if not n.startswith("_")]
+        for name, cls in FRAME_TYPES.items()}
+
+
+_MAKERS = {False: _makers(False), True: _makers(True)}
 _TYPES = sorted(FRAME_TYPES)
 
 
-def random_frame(rng: random.Random, frame_type: str | None = None) -> Frame:
-    """A frame that decodes and says anything: any type, any values of its fields' types."""
+def random_frame(rng: random.Random, frame_type: str | None = None,
+                 beyond: bool = False) -> Frame:
+    """A frame that says anything: any type, any values of its fields' types, inside the
+    frames' domain (it decodes), or with `beyond` past it too (it may not)."""
     name = frame_type or rng.choice(_TYPES)
-    return FRAME_TYPES[name](**{n: make(rng) for n, make in _MAKERS[name]})
+    return FRAME_TYPES[name](**{n: make(rng) for n, make in _MAKERS[beyond][name]})
+
+
+def numbers(frame: Frame) -> tuple[list[float], list[int]]:
+    """A frame's floats and its ints (bools aside)."""
+    values = [getattr(frame, n) for n in frame.__struct_fields__]
+    return ([v for v in values if type(v) is float], [v for v in values if type(v) is int])
+
+
+def plausible_frame(rng: random.Random, t_ns: int, k: int) -> Frame:
+    """A frame as the junction's stations send them (ids, lanes and times that make sense),
+    then one or two of its numbers pushed to the edges of the domain: frames that reach
+    the controllers' deeper states, where nonsense in a random frame stops at the door."""
+    ids = ("v1", "v2", "ev1", "v9", "ev9", "itc")
+    kind = rng.randrange(6)
+    frame: Frame
+    if kind == 0:
+        frame = f.beacon(rng.choice(ids), seq=k, t_ns=t_ns, station=rng.choice(("car", "ev")),
+                         dist_to_stop_m=rng.uniform(0, 100), reservation_rev=rng.randrange(-1, 5))
+    elif kind == 1:
+        frame = f.reservation(tuple(rng.sample(("v1", "v2", "ev1"), rng.randint(1, 3))),
+                              seq=k, t_ns=t_ns, revision=rng.randrange(10),
+                              headway_ns=10**9)
+    elif kind == 2:
+        frame = f.ev_request(rng.choice(ids), seq=k, t_ns=t_ns)
+    elif kind == 3:
+        frame = f.ev_ack(rng.choice(("ev1", "ev9")), seq=k, t_ns=t_ns, request_seq=k - 1)
+    elif kind == 4:
+        frame = f.ev_clear(rng.choice(("ev1", "ev9")), seq=k, t_ns=t_ns)
+    else:
+        frame = f.signal_state(seq=k, t_ns=t_ns,
+                               state=rng.choice((f.NS_GREEN, f.EW_GREEN, f.ALL_RED)))
+        if rng.random() < 0.5:  # a virtual light of vtl-pic, run by a car
+            frame = msgspec.structs.replace(frame, sender_id=rng.choice(ids),
+                                            station_type="car", leader_id=rng.choice(ids))
+    numbers = [n for n in frame.__struct_fields__
+               if type(getattr(frame, n)) in (int, float)]
+    for _ in range(rng.randint(1, 2)):
+        name = rng.choice(numbers)
+        pool = _IN_FLOATS if type(getattr(frame, name)) is float else _IN_INTS
+        frame = msgspec.structs.replace(frame, **{name: rng.choice(pool)})
+    return frame
