@@ -40,6 +40,7 @@ from comms.fault_profile import (
     fault_names,
 )
 from comms.keyed_random import id_hash, uniform
+from comms.targets import in_share, selects
 from comms.units import NS_PER_MS, NS_PER_S, s_to_ns
 
 F64 = npt.NDArray[np.float64]
@@ -88,26 +89,6 @@ class CopyBatch:
 
     def keys(self) -> tuple[U64, U64, U64]:
         return self.sender_hash, self.seq, self.receiver_hash
-
-
-def selects(selectors: Sequence[str], ids: npt.NDArray[np.object_],
-            stations: npt.NDArray[np.object_]) -> Mask:
-    """Whether each (id, station type) is named by the selectors: an id, a station type,
-    or "vehicle" (a car or an EV); nothing named selects everyone."""
-    if not selectors:
-        return np.ones(len(ids), dtype=bool)
-    wanted = set(selectors)
-    if "vehicle" in wanted:
-        wanted |= {"car", "ev"}
-    return np.isin(ids, list(wanted)) | np.isin(stations, list(wanted))
-
-
-def in_share(ids: npt.NDArray[np.object_], share: float, salt: int) -> Mask:
-    """A keyed share of the agents: the same ones in every process."""
-    if share >= 1.0:
-        return np.ones(len(ids), dtype=bool)
-    hashes = np.fromiter((id_hash(str(i)) for i in ids), np.uint64, len(ids))
-    return uniform(salt, 7, hashes) < share
 
 
 # -- geometry ---------------------------------------------------------------------------

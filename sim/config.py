@@ -18,6 +18,7 @@ from typing import Annotated, Any, Literal
 
 import msgspec
 
+from agents.attacks import ATTACK_KINDS, AnyAttack, attack_names
 from agents.vehicle import VehicleAgentConfig
 from comms.channel import ChannelConfig
 from comms.fault_profile import FAULT_KINDS, AnyFault, fault_names
@@ -156,6 +157,8 @@ class RunConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     # `fault_profile` names (read when the config is resolved; its faults come first).
     fault_profile: str = ""
     faults: tuple[AnyFault, ...] = ()
+    # Attackers (docs/attacks.md): `[[attacks]]` tables, configured like faults
+    attacks: tuple[AnyAttack, ...] = ()
     record: RecordConfig = RecordConfig()
     bus: BusConfig = BusConfig()
 
@@ -200,6 +203,7 @@ class RunConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
                              "(--listen tcp/HOST:PORT)")
         self._check_bus()
         fault_names(self.faults)  # unique names
+        attack_names(self.attacks)
         if not self.network.net_file and self.itc.zone_radius_m >= self.scenario.leg_length_m:
             raise ValueError(
                 f"itc.zone_radius_m ({self.itc.zone_radius_m}) must be below "
@@ -250,6 +254,8 @@ class RunConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
             data.pop(where)
         if not self.faults:
             data.pop("faults")  # runs named before fault profiles keep their names
+        if not self.attacks:
+            data.pop("attacks")  # nor those without attackers
         if self.volume_profile() is get_profile(self.profile):  # unset, or the profile's own
             data.pop("volumes_pcu_per_lane_h")  # runs named before it was added keep their names
         if not self.end_s:
@@ -307,6 +313,10 @@ def _one_line(exc: msgspec.ValidationError, data: dict[str, Any] | None = None) 
     if unknown:
         key = f"{path}.{unknown['field']}" if path else unknown["field"]
         return f"unknown config key {key!r}"
+    if (path.startswith("attacks") and path.endswith(".kind")
+            and match["msg"].startswith("Invalid value")):
+        return (f"{path}: {_value_at(data or {}, path)!r} is not an attack kind; choose "
+                f"from {', '.join(ATTACK_KINDS)} (docs/attacks.md)")
     if path.endswith(".kind") and match["msg"].startswith("Invalid value"):
         return (f"{path}: {_value_at(data or {}, path)!r} is not a fault kind; choose from "
                 f"{', '.join(FAULT_KINDS)} (vtl config --faults lists them)")

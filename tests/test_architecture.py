@@ -59,3 +59,17 @@ def test_no_import_cycles() -> None:
 def test_zenoh_and_libsumo_each_have_one_owner() -> None:
     assert {m for m, deps in IMPORTS.items() if "zenoh" in deps} == {"comms.zenoh_transport"}
     assert {m for m, deps in IMPORTS.items() if "libsumo" in deps} == {"sim.sumo.driver"}
+
+
+def test_a_host_process_does_not_load_the_fault_models() -> None:
+    """A host process imports what its agents need (attackers' targets included), not
+    comms.faults and its scipy: seconds of start-up under load, in which a run's first
+    tick waits (and garbage on its keys went uncounted, tests/sim/test_faults.py)."""
+    import subprocess
+    import sys
+
+    code = ("import sys, sim.pipeline.hostproc; "
+            "print(sorted(m for m in ('scipy', 'comms.faults') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, cwd=Path(__file__).resolve().parents[1])
+    assert out.stdout.strip() == "[]"

@@ -27,6 +27,7 @@ from typing import Literal
 
 import msgspec
 
+from agents.attacks import AnyAttack, with_attackers
 from agents.host import AgentHost
 from agents.vehicle import VehicleAgentConfig
 from comms import bus_auth
@@ -65,6 +66,10 @@ class HostSpec(msgspec.Struct, frozen=True, kw_only=True):
     agents: VehicleAgentConfig | None = None  # a vehicle host only
     # A secured run's credentials and trust anchors (docs/security.md; `secured`)
     security: HostSecurity | None = None
+    # A vehicle host's attackers (docs/attacks.md), and the key of their draws (not the
+    # run's seed: agents.attacks.attack_key)
+    attacks: tuple[AnyAttack, ...] = ()
+    attack_key: int = 0
 
 
 def secured(specs: list[HostSpec], config: SecurityConfig, seed: int) -> list[HostSpec]:
@@ -95,8 +100,11 @@ def build_host(spec: HostSpec) -> AgentHost:
                          security=security)
     assert spec.agents is not None, "a vehicle host needs the vehicles' configuration"
     ctx = VehicleContext(jmap=spec.jmap, agents=spec.agents, step_ns=spec.step_ns)
-    return AgentHost(spec.name, make_agent=controller.vehicle_factory(ctx),
-                     security=security)
+    make = controller.vehicle_factory(ctx)
+    if spec.attacks:
+        make = with_attackers(make, spec.attacks, spec.attack_key,
+                              (spec.jmap.center_x_m, spec.jmap.center_y_m), spec.step_ns)
+    return AgentHost(spec.name, make_agent=make, security=security)
 
 
 class HostPerf(msgspec.Struct, frozen=True, kw_only=True):

@@ -10,7 +10,7 @@ It is the driver's bookkeeping: nothing of it is sent to a controller.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
 import msgspec
@@ -48,8 +48,14 @@ def vehicle_host_of(vehicle_id: str, vehicle_hosts: Sequence[str]) -> str:
 
 
 class Roster:
-    def __init__(self, fixed: Iterable[FixedAgent], vehicle_hosts: Sequence[str]) -> None:
+    def __init__(self, fixed: Iterable[FixedAgent], vehicle_hosts: Sequence[str],
+                 ghosts_of: Callable[[wire.Spawn], tuple[str, ...]] | None = None) -> None:
+        """ghosts_of: the ids a departing vehicle's Sybil attacks send as (agents.attacks):
+        its host may speak for them, and the air puts them where the vehicle really is."""
         self.fixed = tuple(fixed)
+        self._ghosts_of = ghosts_of
+        self.ghost_of: dict[str, str] = {}  # a ghost's id -> the attacker's
+        self._ghosts: dict[str, tuple[str, ...]] = {}  # an attacker's id -> its ghosts
         self.vehicle_hosts = tuple(vehicle_hosts)
         self.hosts: tuple[str, ...] = tuple(sorted(
             {a.host for a in self.fixed} | set(self.vehicle_hosts)))
@@ -69,15 +75,29 @@ class Roster:
             self.host_of[spawn.vehicle_id] = host
             self.station_of[spawn.vehicle_id] = spawn.station_type
             admitted.append((spawn.vehicle_id, host))
+            if self._ghosts_of is not None and (ghosts := self._ghosts_of(spawn)):
+                self._ghosts[spawn.vehicle_id] = ghosts
+                self.ghost_of.update(dict.fromkeys(ghosts, spawn.vehicle_id))
         return admitted
 
     def forget(self, arrived: Iterable[str]) -> None:
         for vehicle_id in arrived:
             self.host_of.pop(vehicle_id, None)
             self.station_of.pop(vehicle_id, None)
+            for ghost in self._ghosts.pop(vehicle_id, ()):
+                self.ghost_of.pop(ghost, None)
 
     def hosts_agent(self, host: str, agent_id: str) -> bool:
-        return self.host_of.get(agent_id) == host
+        """Whether the host may speak for the agent: its own, or a ghost of its own."""
+        return self.host_of.get(self.ghost_of.get(agent_id, agent_id)) == host
+
+    def with_ghosts(self, positions: dict[str, tuple[float, float]],
+                    ) -> dict[str, tuple[float, float]]:
+        """The senders' true positions, a ghost's its attacker's (its radio's)."""
+        if not self.ghost_of:
+            return positions
+        return {**positions, **{g: positions[v] for g, v in self.ghost_of.items()
+                                if v in positions}}
 
     def ticks(self, truth: StepTruth, due: Mapping[str, Sequence[wire.Delivery]],
               nodes: NodeFaults | None = None) -> dict[str, bytes]:

@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING
 
 import msgspec
 
+from agents.attacks import attack_key, ghosts_of
 from comms import wire
 from comms.channel import ChannelModel
 from comms.faults import FaultEngine, approach_lines
@@ -182,15 +183,19 @@ class Run:
                        controller=cfg.controller, step_ns=cfg.step_ns,
                        timeout_s=cfg.host_timeout_s * 2, jmap=files.jmap, itc=cfg.itc,
                        fleet=cfg.fleet_limits())
-        vehicles = [msgspec.structs.replace(itc, name=name, role="vehicles", itc=None,
-                                            fleet=None, agents=cfg.agents)
-                    for name in cfg.host_names()[1:]]
+        vehicles = [msgspec.structs.replace(
+            itc, name=name, role="vehicles", itc=None, fleet=None, agents=cfg.agents,
+            attacks=cfg.attacks, attack_key=attack_key(cfg.seed) if cfg.attacks else 0)
+            for name in cfg.host_names()[1:]]
         return secured([itc, *vehicles], cfg.security, cfg.seed)  # credentials, if secured
 
     def _roster(self, files: ScenarioFiles) -> Roster:
         """The road-side unit at the junction's centre (the scenario's place for it)."""
         rsu = FixedAgent(ITC_ID, ITC_HOST, (files.jmap.center_x_m, files.jmap.center_y_m))
-        return Roster([rsu], self.cfg.host_names()[1:])
+        attacks, key = self.cfg.attacks, attack_key(self.cfg.seed)
+        return Roster([rsu], self.cfg.host_names()[1:],
+                      ghosts_of=(lambda spawn: ghosts_of(attacks, key, spawn)) if attacks
+                      else None)
 
     def _open_log(self, files: ScenarioFiles, driver: SumoDriver) -> Recorder:
         """The run's MCAP, with everything a reader needs to stand alone: what made it, its

@@ -108,7 +108,7 @@ class CoSimulation:
         times.ns["record"] += self._record_ns
         answers = collect_answers(dones, self.roster, self.light_hosts)
         times.lap("answers")
-        positions = truth.positions()
+        positions = self.roster.with_ghosts(truth.positions())
         self._to_air(truth.k, answers, positions, radio, None)
         times.lap("transmit")
         self._react(truth, answers, positions, radio, nodes)

@@ -43,3 +43,20 @@ def test_the_frames_of_a_whole_list_are_recorded_as_sent() -> None:
     answers = collect_answers({"vehicles": _answer(frames)}, _roster(), frozenset())
     assert answers.rejected == {FOREIGN_SENDER: 1}
     assert wire.unpack_frames(b"[" + b",".join(answers.frames_json) + b"]") == answers.frames
+
+
+def test_a_sybil_attackers_ghosts_speak_from_its_host_and_place() -> None:
+    from agents.attacks import GridSybil, attack_key, ghosts_of
+
+    attacks = (GridSybil(agents=("v1",), ghosts=2),)
+    roster = Roster([FixedAgent("itc", "itc", (0.0, 0.0))], ["vehicles"],
+                    ghosts_of=lambda spawn: ghosts_of(attacks, attack_key(1), spawn))
+    roster.admit([f.spawn("v1"), f.spawn("v2")])
+    frames = wire.encode_frames([f.beacon("v1~1"), f.beacon("v1~2"), f.beacon("v2~1")])
+    answers = collect_answers({"vehicles": _answer(frames)}, roster, frozenset())
+    assert [x.sender_id for x in answers.frames] == ["v1~1", "v1~2"]
+    assert answers.rejected == {FOREIGN_SENDER: 1}  # v2 is no attacker: no ghosts
+    assert roster.with_ghosts({"v1": (1.0, 2.0), "v2": (3.0, 4.0)}) == {
+        "v1": (1.0, 2.0), "v2": (3.0, 4.0), "v1~1": (1.0, 2.0), "v1~2": (1.0, 2.0)}
+    roster.forget(["v1"])
+    assert not roster.hosts_agent("vehicles", "v1~1") and roster.with_ghosts({}) == {}

@@ -77,7 +77,7 @@ def test_other_volumes_name_the_run_and_leave_the_default_name_alone() -> None:
     data = default.to_dict()
     for key in ("layout", "vehicle_hosts", "host_timeout_s", "volumes_pcu_per_lane_h",
                 "listen", "external_hosts", "external_timeout_s", "end_s", "fault_profile",
-                "faults", "security", "record", "bus"):
+                "faults", "attacks", "security", "record", "bus"):
         data.pop(key)
     canonical = json.dumps(data, sort_keys=True).encode()
     assert default.digest() == hashlib.blake2b(canonical, digest_size=4).hexdigest()

@@ -1,0 +1,385 @@
+"""Attackers: vehicles whose on-board unit lies (docs/attacks.md).
+
+An attack is configured like a fault (comms.fault_profile, docs/faults.md): its kind,
+its parameters (units in their names), the vehicles it takes (`agents`: ids or station
+types, and a `share` of them chosen by a keyed hash of the id, the same in every
+process) and a window [t0_s, t1_s) of simulated time. The catalogue starts with the
+VeReMi extension's (F2MD): constant position, constant position offset, random
+position, random position offset, constant speed, eventual stop, data replay, delayed
+messages, denial of service (beacon flooding), grid Sybil; and a car that claims the EV
+role without the credential.
+
+An attacker's vehicle drives as it would (its agent runs unchanged, on its own ground
+truth); in the window, what its radio sends is rewritten: what its beacons claim, when
+and how often they go out, and beacons of ghosts. The air still knows where the vehicle
+really is. Every draw is keyed by (the run's attack key, the attack's place in the list,
+the vehicle, the step), so a seed gives the same lies in any process layout. Each
+attacker logs when its attack starts and ends (`/agents/log`, topic `attack`): the
+ground truth a detection study scores against.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Callable
+from typing import Annotated, TypeVar, Union
+
+import msgspec
+import numpy as np
+
+from comms.agent import Agent, StepInput, StepOutput
+from comms.frames import Beacon, Frame
+from comms.keyed_random import id_hash, uniform
+from comms.quantities import NonNegative, Positive, PositiveInt, Probability
+from comms.targets import in_share, selects
+from comms.units import s_to_ns
+from comms.wire import AgentLog, Spawn
+
+F = TypeVar("F", bound=Frame)
+GHOST_SEP = "~"  # a ghost of a Sybil attacker is "<its id>~<j>"
+LOG_TOPIC = "attack"
+_PURPOSE_BASE = 5000  # keyed-random purposes of attack i: _PURPOSE_BASE + 16 * i + sub
+
+
+class _Attack(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True,
+              tag_field="kind"):
+    """What every attack has: a name (for its records), its vehicles and a window."""
+
+    name: str = ""  # default: "<kind>#<index in the list>"
+    t0_s: NonNegative = 0.0
+    t1_s: NonNegative | None = None  # None: to the end of the run
+    agents: tuple[str, ...] = ("vehicle",)  # ids, or car, ev, vehicle (a car or an EV)
+    share: Probability = 1.0
+
+    def __post_init__(self) -> None:
+        if self.t1_s is not None and not self.t1_s > self.t0_s:
+            raise ValueError(f"t1_s ({self.t1_s}) must be after t0_s ({self.t0_s})")
+
+    @property
+    def kind(self) -> str:
+        return str(type(self).__struct_config__.tag)
+
+
+class ConstPos(_Attack, frozen=True, kw_only=True, tag="const_pos"):
+    """Its beacons claim one position (network coordinates); unset, where it was when
+    the attack began."""
+
+    x_m: float | None = None
+    y_m: float | None = None
+
+
+class ConstPosOffset(_Attack, frozen=True, kw_only=True, tag="const_pos_offset"):
+    """Its beacons claim its position moved by a fixed offset (east, north)."""
+
+    dx_m: float = 70.0
+    dy_m: float = 70.0
+
+
+class RandomPos(_Attack, frozen=True, kw_only=True, tag="random_pos"):
+    """Each beacon claims a position drawn anew, uniformly in a disk of radius_m around
+    the junction's centre."""
+
+    radius_m: Positive = 300.0
+
+
+class RandomPosOffset(_Attack, frozen=True, kw_only=True, tag="random_pos_offset"):
+    """Each beacon claims its position moved by an offset drawn anew, uniform in
+    [-max_offset_m, max_offset_m] per axis (F2MD: 70 m)."""
+
+    max_offset_m: Positive = 70.0
+
+
+class ConstSpeed(_Attack, frozen=True, kw_only=True, tag="const_speed"):
+    """Its beacons claim one speed; unset, its speed when the attack began."""
+
+    speed_mps: NonNegative | None = None
+
+
+class EventualStop(_Attack, frozen=True, kw_only=True, tag="eventual_stop"):
+    """From the window's start its beacons claim it stopped where it was then: that
+    position, lane and distance to the line, speed and acceleration 0."""
+
+
+class DataReplay(_Attack, frozen=True, kw_only=True, tag="data_replay"):
+    """It listens to beacons, takes the first vehicle it hears as its target (of those
+    heard first, the smallest id) and sends under its own name what the target's newest
+    beacon said (position, heading, speed, lane, distance, intent, length)."""
+
+
+class DelayedMessages(_Attack, frozen=True, kw_only=True, tag="delayed_messages"):
+    """Its beacons go out delay_s late, as they were made (their send time and content of
+    then); those still held when the window ends are never sent."""
+
+    delay_s: Positive = 1.0
+
+
+class DenialOfService(_Attack, frozen=True, kw_only=True, tag="dos"):
+    """Beacon flooding: every beacon goes out rate_factor times (F2MD: 4), each with a
+    sequence number of its own."""
+
+    rate_factor: Annotated[int, msgspec.Meta(ge=2)] = 4
+
+
+class GridSybil(_Attack, frozen=True, kw_only=True, tag="grid_sybil"):
+    """With each beacon, beacons of `ghosts` vehicles that are not there (F2MD: 5
+    pseudonyms): ghost j, named "<id>~<j>", claims to be j * spacing_m behind it on its
+    lane, at its speed, in a column that queues up to the line with it."""
+
+    ghosts: PositiveInt = 5
+    spacing_m: Positive = 7.5
+
+
+class FakeEv(_Attack, frozen=True, kw_only=True, tag="fake_ev"):
+    """A car that departs in the window claims the EV role for its whole trip: it runs an
+    EV's agent (its beacons say `ev`, it asks for priority with EvRequests) though its
+    credential, in a secured run, is a car's."""
+
+    agents: tuple[str, ...] = ("car",)
+
+
+AnyAttack = Union[  # noqa: UP007
+    ConstPos, ConstPosOffset, RandomPos, RandomPosOffset, ConstSpeed, EventualStop,
+    DataReplay, DelayedMessages, DenialOfService, GridSybil, FakeEv]
+ATTACK_KINDS: dict[str, type[_Attack]] = {
+    str(cls.__struct_config__.tag): cls for cls in (
+        ConstPos, ConstPosOffset, RandomPos, RandomPosOffset, ConstSpeed, EventualStop,
+        DataReplay, DelayedMessages, DenialOfService, GridSybil, FakeEv)}
+
+
+def attack_names(attacks: tuple[AnyAttack, ...]) -> tuple[str, ...]:
+    """Each attack's name: its own, or "<kind>#<index>"; unique."""
+    names = tuple(a.name or f"{a.kind}#{i}" for i, a in enumerate(attacks))
+    if len(set(names)) != len(names):
+        twice = next(n for n in names if names.count(n) > 1)
+        raise ValueError(f"attacks: two attacks are named {twice!r}; names must differ")
+    return names
+
+
+def attack_key(seed: int) -> int:
+    """The key of a run's attack draws, from its seed (a host is given this, not the
+    seed: it keys the attackers' choices and nothing else)."""
+    return id_hash(f"vtl-attacks/{seed}")
+
+
+def attacks_of(attacks: tuple[AnyAttack, ...], key: int, vehicle_id: str,
+               station: str) -> list[int]:
+    """The places in the list of the attacks that take this vehicle."""
+    ids, stations = np.array([vehicle_id], dtype=object), np.array([station], dtype=object)
+    return [i for i, a in enumerate(attacks)
+            if selects(a.agents, ids, stations)[0] and in_share(ids, a.share, key + i)[0]]
+
+
+def ghosts_of(attacks: tuple[AnyAttack, ...], key: int, spawn: Spawn) -> tuple[str, ...]:
+    """The ids of the ghosts a vehicle's Sybil attacks send as (the driver lets its host
+    speak for them, from the vehicle's true place)."""
+    out: list[str] = []
+    for i in attacks_of(attacks, key, spawn.vehicle_id, spawn.station_type):
+        attack = attacks[i]
+        if isinstance(attack, GridSybil):
+            out += [ghost_id(spawn.vehicle_id, j) for j in range(1, attack.ghosts + 1)]
+    return tuple(dict.fromkeys(out))
+
+
+def ghost_id(vehicle_id: str, j: int) -> str:
+    return f"{vehicle_id}{GHOST_SEP}{j}"
+
+
+AgentFactory = Callable[[Spawn, int], Agent]
+
+
+def with_attackers(make: AgentFactory, attacks: tuple[AnyAttack, ...], key: int,
+                   center_xy: tuple[float, float], step_ns: int) -> AgentFactory:
+    """A vehicle host's agent factory whose attackers' agents lie: each vehicle an attack
+    takes gets its agent wrapped in an Attacker per attack, in the list's order; a car a
+    fake_ev attack takes as it departs in the window runs an EV's agent."""
+    names = attack_names(attacks)
+
+    def made(spawn: Spawn, k: int) -> Agent:
+        mine = attacks_of(attacks, key, spawn.vehicle_id, spawn.station_type)
+        t_ns = k * step_ns
+        fake = [i for i in mine if isinstance(attacks[i], FakeEv)
+                and _window_ns(attacks[i])[0] <= t_ns < _window_ns(attacks[i])[1]]
+        agent = make(msgspec.structs.replace(spawn, station_type="ev") if fake else spawn, k)
+        for i in mine:
+            if not isinstance(attacks[i], FakeEv) or i in fake:
+                agent = Attacker(agent, attacks[i], i, names[i], key, center_xy)
+        return agent
+
+    return made
+
+
+def _window_ns(attack: _Attack) -> tuple[int, float]:
+    return (s_to_ns(attack.t0_s),
+            math.inf if attack.t1_s is None else s_to_ns(attack.t1_s))
+
+
+class Attacker:
+    """A vehicle's agent whose radio lies in the attack's window: the agent inside runs
+    as ever, and what it sends is rewritten (docs/attacks.md)."""
+
+    def __init__(self, inner: Agent, attack: AnyAttack, index: int, name: str, key: int,
+                 center_xy: tuple[float, float]) -> None:
+        self.inner = inner
+        self.agent_id = inner.agent_id
+        self.attack = attack
+        self.name = name
+        self._key = key
+        self._purpose = _PURPOSE_BASE + 16 * index
+        self._hash = np.uint64(id_hash(inner.agent_id))
+        self._center = center_xy
+        self._t0_ns, self._t1_ns = _window_ns(attack)
+        self._on = False
+        self._frozen: Beacon | None = None  # its beacon when the attack began
+        self._held: deque[Beacon] = deque()  # delayed_messages
+        self._heard: dict[str, Beacon] = {}  # data_replay: the newest beacon per sender
+        self._target: str | None = None
+        self._extra = 0  # frames it added: those it sends after are numbered past them
+
+    @property
+    def listens(self) -> tuple[str, ...]:
+        own = tuple(self.inner.listens)
+        if isinstance(self.attack, DataReplay) and "Beacon" not in own:
+            return (*own, "Beacon")
+        return own
+
+    @listens.setter
+    def listens(self, topics: tuple[str, ...]) -> None:
+        self.inner.listens = topics
+
+    @property
+    def reacts(self) -> tuple[str, ...]:
+        return tuple(getattr(self.inner, "reacts", ()))
+
+    def step(self, step: StepInput) -> StepOutput:
+        if isinstance(self.attack, DataReplay):
+            step = self._overhear(step)
+        out = self.inner.step(step)
+        on = self._t0_ns <= step.t_ns < self._t1_ns
+        if on != self._on:
+            self._on = on
+            self._frozen = None
+            self._held.clear()
+            out.logs.append(self._log(step.t_ns, "start" if on else "end"))
+        if on:
+            out.frames = self._lie(out.frames, step.k, step.t_ns)
+        elif self._extra:
+            out.frames = [self._numbered(f) for f in out.frames]
+        return out
+
+    def _log(self, t_ns: int, event: str) -> AgentLog:
+        data: dict[str, object] = {"attack": self.name, "kind": self.attack.kind,
+                                   "event": event, "t_ns": t_ns}
+        if isinstance(self.attack, GridSybil):
+            data["ghosts"] = [ghost_id(self.agent_id, j)
+                              for j in range(1, self.attack.ghosts + 1)]
+        return AgentLog(agent_id=self.agent_id, topic=LOG_TOPIC, data=data)
+
+    def _overhear(self, step: StepInput) -> StepInput:
+        """Note the beacons it heard; the agent inside gets them only if it listens."""
+        for frame in step.inbox:
+            if isinstance(frame, Beacon) and frame.sender_id != self.agent_id:
+                known = self._heard.get(frame.sender_id)
+                if known is None or frame.seq > known.seq:
+                    self._heard[frame.sender_id] = frame
+        if "Beacon" in self.inner.listens:
+            return step
+        inbox = tuple(f for f in step.inbox if not isinstance(f, Beacon))
+        return StepInput(step.k, step.t_ns, step.state, inbox, step.event)
+
+    def _numbered(self, frame: F, more: int = 0) -> F:
+        if not self._extra and not more:
+            return frame
+        return msgspec.structs.replace(frame, seq=frame.seq + self._extra + more)
+
+    def _lie(self, frames: list[Frame], k: int, t_ns: int) -> list[Frame]:
+        out: list[Frame] = []
+        for frame in frames:
+            if type(frame) is Beacon and frame.sender_id == self.agent_id:
+                if self._frozen is None:
+                    self._frozen = frame
+                out += self._beacons(frame, k)
+            else:
+                out.append(self._numbered(frame))
+        if isinstance(self.attack, DelayedMessages):
+            out += self._due(t_ns)
+        return out
+
+    def _draw(self, sub: int, k: int) -> float:
+        return float(uniform(self._key, self._purpose + sub, self._hash, np.uint64(k))[0])
+
+    def _beacons(self, b: Beacon, k: int) -> list[Beacon]:
+        """What goes out in place of its true beacon b."""
+        a, first = self.attack, self._frozen
+        assert first is not None
+        replace = msgspec.structs.replace
+        if isinstance(a, ConstPos):
+            x = a.x_m if a.x_m is not None else first.pos_x_m
+            y = a.y_m if a.y_m is not None else first.pos_y_m
+            return [self._numbered(replace(b, pos_x_m=x, pos_y_m=y))]
+        if isinstance(a, ConstPosOffset):
+            return [self._numbered(replace(b, pos_x_m=b.pos_x_m + a.dx_m,
+                                           pos_y_m=b.pos_y_m + a.dy_m))]
+        if isinstance(a, RandomPos):
+            r, angle = a.radius_m * math.sqrt(self._draw(1, k)), 2 * math.pi * self._draw(2, k)
+            return [self._numbered(replace(
+                b, pos_x_m=self._center[0] + r * math.sin(angle),
+                pos_y_m=self._center[1] + r * math.cos(angle)))]
+        if isinstance(a, RandomPosOffset):
+            m = a.max_offset_m
+            return [self._numbered(replace(
+                b, pos_x_m=b.pos_x_m + m * (2 * self._draw(1, k) - 1),
+                pos_y_m=b.pos_y_m + m * (2 * self._draw(2, k) - 1)))]
+        if isinstance(a, ConstSpeed):
+            speed = a.speed_mps if a.speed_mps is not None else first.speed_mps
+            return [self._numbered(replace(b, speed_mps=speed))]
+        if isinstance(a, EventualStop):
+            return [self._numbered(replace(
+                b, pos_x_m=first.pos_x_m, pos_y_m=first.pos_y_m, heading_deg=first.heading_deg,
+                lane_id=first.lane_id, dist_to_stop_m=first.dist_to_stop_m, speed_mps=0.0,
+                accel_mps2=0.0))]
+        if isinstance(a, DataReplay):
+            return [self._numbered(self._replayed(b))]
+        if isinstance(a, DelayedMessages):
+            self._held.append(self._numbered(b))
+            return []
+        if isinstance(a, DenialOfService):
+            flood = [self._numbered(b, more=j) for j in range(a.rate_factor)]
+            self._extra += a.rate_factor - 1
+            return flood
+        if isinstance(a, GridSybil):
+            return [self._numbered(b), *self._ghosts(b, a)]
+        return [self._numbered(b)]  # fake_ev: its agent is an EV's
+
+    def _replayed(self, b: Beacon) -> Beacon:
+        if self._target is None and self._heard:
+            self._target = min(self._heard)
+        seen = self._heard.get(self._target) if self._target is not None else None
+        if seen is None:
+            return b  # no target heard yet: it behaves
+        return msgspec.structs.replace(
+            b, pos_x_m=seen.pos_x_m, pos_y_m=seen.pos_y_m, heading_deg=seen.heading_deg,
+            speed_mps=seen.speed_mps, accel_mps2=seen.accel_mps2, lane_id=seen.lane_id,
+            dist_to_stop_m=seen.dist_to_stop_m, next_edge_id=seen.next_edge_id,
+            turn=seen.turn, length_m=seen.length_m)
+
+    def _due(self, t_ns: int) -> list[Beacon]:
+        """The held beacons made delay_s ago or more: they go out now, as they were."""
+        assert isinstance(self.attack, DelayedMessages)
+        out = []
+        late_ns = s_to_ns(self.attack.delay_s)
+        while self._held and self._held[0].send_t_ns + late_ns <= t_ns:
+            out.append(self._held.popleft())
+        return out
+
+    def _ghosts(self, b: Beacon, a: GridSybil) -> list[Beacon]:
+        heading = math.radians(b.heading_deg)  # SUMO: 0 = north, clockwise
+        east, north = math.sin(heading), math.cos(heading)
+        out = []
+        for j in range(1, a.ghosts + 1):
+            back = j * a.spacing_m
+            out.append(msgspec.structs.replace(
+                b, sender_id=ghost_id(self.agent_id, j), pos_x_m=b.pos_x_m - back * east,
+                pos_y_m=b.pos_y_m - back * north, reservation_rev=-1,
+                dist_to_stop_m=b.dist_to_stop_m + back if b.dist_to_stop_m >= 0 else -1.0))
+        return out

@@ -1,0 +1,170 @@
+"""Attackers in a run (docs/attacks.md): one smoke run of vtl-ev with an attacker of each
+kind, each on a vehicle of its own; the log shows each one's beacons lie as configured
+against the ground truth, who attacked when, and ghosts that are heard, not refused."""
+
+from __future__ import annotations
+
+import math
+from collections import defaultdict
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+
+from comms.frames import Beacon, EvRequest
+from logs.reader import iter_records
+from tests.sim.conftest import CliRun
+
+pytestmark = pytest.mark.slow
+
+NS = 1_000_000_000
+ATTACKS = """
+[[attacks]]
+kind = "const_pos"
+agents = ["v0001"]
+x_m = 12.0
+y_m = -34.0
+[[attacks]]
+kind = "const_pos_offset"
+agents = ["v0002"]
+[[attacks]]
+kind = "random_pos"
+agents = ["v0003"]
+[[attacks]]
+kind = "random_pos_offset"
+agents = ["v0004"]
+[[attacks]]
+kind = "const_speed"
+agents = ["v0005"]
+speed_mps = 40.0
+[[attacks]]
+kind = "eventual_stop"
+agents = ["v0006"]
+t0_s = 5.0
+[[attacks]]
+kind = "data_replay"
+agents = ["v0007"]
+[[attacks]]
+kind = "delayed_messages"
+agents = ["v0008"]
+[[attacks]]
+kind = "dos"
+agents = ["v0009"]
+[[attacks]]
+kind = "grid_sybil"
+agents = ["v0010"]
+[[attacks]]
+kind = "fake_ev"
+agents = ["v0011"]
+"""
+
+
+class Log:
+    """What the tests read of a run's log: beacons by sender (with the step's time), the
+    ground truth by time and vehicle, the attack logs, departures and deliveries."""
+
+    def __init__(self, mcap: Path) -> None:
+        self.beacons: dict[str, list[tuple[int, Beacon]]] = defaultdict(list)
+        self.frames: dict[str, list[object]] = defaultdict(list)
+        self.truth: dict[int, dict[str, tuple[float, float, float]]] = {}
+        self.attacks: list[tuple[str, dict]] = []
+        self.departed: dict[str, str] = {}
+        self.delivered_from: set[str] = set()
+        for topic, record, t in iter_records(mcap):
+            if topic == "/v2x/tx":
+                for frame in record.frames:  # type: ignore[attr-defined]
+                    self.frames[frame.sender_id].append(frame)
+                    if isinstance(frame, Beacon):
+                        self.beacons[frame.sender_id].append((t, frame))
+            elif topic == "/sim/ground_truth":
+                self.truth[t] = {v: (x, y, s) for v, x, y, s in zip(
+                    record.ids, record.x_m, record.y_m, record.speed_mps, strict=True)}  # type: ignore[attr-defined]
+            elif topic == "/agents/log":
+                self.attacks += [(log.agent_id, log.data) for log in record.logs  # type: ignore[attr-defined]
+                                 if log.topic == "attack"]
+            elif topic == "/sim/departed":
+                self.departed.update({s.vehicle_id: s.type_id for s in record.vehicles})  # type: ignore[attr-defined]
+            elif topic == "/v2x/delivered":
+                self.delivered_from.update(record.sender)  # type: ignore[attr-defined]
+
+    def claims(self, vehicle: str) -> list[tuple[Beacon, tuple[float, float, float]]]:
+        """Each beacon of the vehicle with its ground truth (x, y, speed) when it was sent."""
+        out = [(b, self.truth[t][vehicle]) for t, b in self.beacons[vehicle]]
+        assert len(out) > 10, f"{vehicle} sent too few beacons to judge: {len(out)}"
+        return out
+
+
+@pytest.fixture(scope="module")
+def run(smoke_run: Callable[..., CliRun], tmp_path_factory: pytest.TempPathFactory) -> Log:
+    config = tmp_path_factory.mktemp("attacks") / "attacks.toml"
+    config.write_text(ATTACKS)
+    made = smoke_run("--controller", "vtl-ev", "--seed", "1", "--config", str(config))
+    assert made.summary["complete"]
+    assert "foreign_sender" not in made.summary["radio"].get("rejected", {})
+    return Log(made.mcap)
+
+
+def test_every_attacker_logs_its_start(run: Log) -> None:
+    started = {(v, d["kind"]) for v, d in run.attacks if d["event"] == "start"}
+    assert started == {(f"v{i:04d}", kind) for i, kind in enumerate((
+        "const_pos", "const_pos_offset", "random_pos", "random_pos_offset", "const_speed",
+        "eventual_stop", "data_replay", "delayed_messages", "dos", "grid_sybil", "fake_ev"),
+        start=1)}
+
+
+def test_position_lies(run: Log) -> None:
+    assert all((b.pos_x_m, b.pos_y_m) == (12.0, -34.0) for b, _ in run.claims("v0001"))
+    for b, (x, y, _) in run.claims("v0002"):  # 70 m east and north of the truth
+        assert (b.pos_x_m - x, b.pos_y_m - y) == pytest.approx((70.0, 70.0))
+    randoms = [(b.pos_x_m, b.pos_y_m) for b, _ in run.claims("v0003")]
+    assert len(set(randoms)) == len(randoms)
+    for b, (x, y, _) in run.claims("v0004"):
+        assert abs(b.pos_x_m - x) <= 70.0 and abs(b.pos_y_m - y) <= 70.0
+        assert (b.pos_x_m, b.pos_y_m) != (x, y)
+
+
+def test_speed_lies(run: Log) -> None:
+    for b, (_, _, speed) in run.claims("v0005"):
+        assert b.speed_mps == 40.0 and speed < 20.0
+    stopped = [(b, truth) for b, truth in run.claims("v0006") if b.send_t_ns >= 5 * NS]
+    assert len({(b.pos_x_m, b.pos_y_m) for b, _ in stopped}) == 1
+    assert all(b.speed_mps == 0.0 for b, _ in stopped)
+    assert len({truth[:2] for _, truth in stopped}) > 1  # it did move on
+
+
+def test_data_replay_claims_what_another_vehicle_said(run: Log) -> None:
+    others = {(b.pos_x_m, b.pos_y_m) for v, bs in run.beacons.items() if v != "v0007"
+              for _, b in bs}
+    replayed = [b for b, (x, y, _) in run.claims("v0007") if (b.pos_x_m, b.pos_y_m) != (x, y)]
+    assert replayed and all((b.pos_x_m, b.pos_y_m) in others for b in replayed)
+
+
+def test_delayed_messages_are_a_second_late(run: Log) -> None:
+    sent = run.beacons["v0008"]
+    assert sent and all(t - b.send_t_ns == NS for t, b in sent)
+
+
+def test_dos_floods_four_times_the_rate(run: Log) -> None:
+    per_step: dict[int, int] = defaultdict(int)
+    for t, _ in run.beacons["v0009"]:
+        per_step[t] += 1
+    assert set(per_step.values()) == {4}
+    seqs = [b.seq for _, b in run.beacons["v0009"]]
+    assert len(set(seqs)) == len(seqs)
+
+
+def test_grid_sybil_ghosts_are_on_the_air(run: Log) -> None:
+    ghosts = [f"v0010~{j}" for j in range(1, 6)]
+    for ghost in ghosts:
+        assert len(run.beacons[ghost]) == len(run.beacons["v0010"])
+        assert ghost in run.delivered_from  # heard by the ITC, not refused as foreign
+        for (_, b), (_, own) in zip(run.beacons[ghost], run.beacons["v0010"], strict=True):
+            assert math.hypot(b.pos_x_m - own.pos_x_m, b.pos_y_m - own.pos_y_m) == (
+                pytest.approx(7.5 * int(ghost[-1])))
+
+
+def test_a_car_claims_the_ev_role(run: Log) -> None:
+    assert run.departed["v0011"] != "ev"  # a car, in the simulation
+    frames = run.frames["v0011"]
+    assert any(isinstance(x, EvRequest) for x in frames)
+    assert all(x.station_type == "ev" for x in frames)  # type: ignore[attr-defined]
