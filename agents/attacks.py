@@ -6,8 +6,9 @@ types, and a `share` of them chosen by a keyed hash of the id, the same in every
 process) and a window [t0_s, t1_s) of simulated time. The catalogue starts with the
 VeReMi extension's (F2MD): constant position, constant position offset, random
 position, random position offset, constant speed, eventual stop, data replay, delayed
-messages, denial of service (beacon flooding), grid Sybil; and a car that claims the EV
-role without the credential.
+messages, denial of service (beacon flooding), grid Sybil; and two this protocol
+invites: a car that claims the EV role without the credential, and a rogue road-side
+unit that forges Reservation and SignalState frames.
 
 An attacker's vehicle drives as it would (its agent runs unchanged, on its own ground
 truth); in the window, what its radio sends is rewritten: what its beacons claim, when
@@ -23,13 +24,14 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Callable
-from typing import Annotated, TypeVar, Union
+from typing import Annotated, Any, TypeVar, Union
 
 import msgspec
 import numpy as np
 
 from comms.agent import Agent, StepInput, StepOutput
-from comms.frames import Beacon, Frame
+from comms.frames import Beacon, Frame, Reservation, SignalState
+from comms.junction_map import JunctionMap
 from comms.keyed_random import id_hash, uniform
 from comms.quantities import NonNegative, Positive, PositiveInt, Probability
 from comms.targets import in_share, selects
@@ -130,6 +132,17 @@ class GridSybil(_Attack, frozen=True, kw_only=True, tag="grid_sybil"):
     spacing_m: Positive = 7.5
 
 
+class RogueRsu(_Attack, frozen=True, kw_only=True, tag="rogue_rsu"):
+    """It forges the road-side unit's frames, as a station of type rsu under its own id:
+    each step a SignalState showing every link of the junction's light green, and to each
+    vehicle it heard within the last second a Reservation of its own, a slot lead_s
+    ahead, valid for valid_s, of a revision above any the ITC gives."""
+
+    lead_s: NonNegative = 1.0
+    valid_s: Positive = 10.0
+    target_speed_mps: NonNegative = 13.89  # what its slots ask (50 km/h)
+
+
 class FakeEv(_Attack, frozen=True, kw_only=True, tag="fake_ev"):
     """A car that departs in the window claims the EV role for its whole trip: it runs an
     EV's agent (its beacons say `ev`, it asks for priority with EvRequests) though its
@@ -140,11 +153,13 @@ class FakeEv(_Attack, frozen=True, kw_only=True, tag="fake_ev"):
 
 AnyAttack = Union[  # noqa: UP007
     ConstPos, ConstPosOffset, RandomPos, RandomPosOffset, ConstSpeed, EventualStop,
-    DataReplay, DelayedMessages, DenialOfService, GridSybil, FakeEv]
+    DataReplay, DelayedMessages, DenialOfService, GridSybil, RogueRsu, FakeEv]
 ATTACK_KINDS: dict[str, type[_Attack]] = {
     str(cls.__struct_config__.tag): cls for cls in (
         ConstPos, ConstPosOffset, RandomPos, RandomPosOffset, ConstSpeed, EventualStop,
-        DataReplay, DelayedMessages, DenialOfService, GridSybil, FakeEv)}
+        DataReplay, DelayedMessages, DenialOfService, GridSybil, RogueRsu, FakeEv)}
+FORGED_REVISION = 2**50  # above any revision an ITC numbers (from its start time, in ms)
+_HEARD_NS = 1_000_000_000  # a rogue road-side unit grants the vehicles it heard this lately
 
 
 def attack_names(attacks: tuple[AnyAttack, ...]) -> tuple[str, ...]:
@@ -189,7 +204,7 @@ AgentFactory = Callable[[Spawn, int], Agent]
 
 
 def with_attackers(make: AgentFactory, attacks: tuple[AnyAttack, ...], key: int,
-                   center_xy: tuple[float, float], step_ns: int) -> AgentFactory:
+                   jmap: JunctionMap, step_ns: int) -> AgentFactory:
     """A vehicle host's agent factory whose attackers' agents lie: each vehicle an attack
     takes gets its agent wrapped in an Attacker per attack, in the list's order; a car a
     fake_ev attack takes as it departs in the window runs an EV's agent."""
@@ -203,7 +218,7 @@ def with_attackers(make: AgentFactory, attacks: tuple[AnyAttack, ...], key: int,
         agent = make(msgspec.structs.replace(spawn, station_type="ev") if fake else spawn, k)
         for i in mine:
             if not isinstance(attacks[i], FakeEv) or i in fake:
-                agent = Attacker(agent, attacks[i], i, names[i], key, center_xy)
+                agent = Attacker(agent, attacks[i], i, names[i], key, jmap)
         return agent
 
     return made
@@ -219,7 +234,7 @@ class Attacker:
     as ever, and what it sends is rewritten (docs/attacks.md)."""
 
     def __init__(self, inner: Agent, attack: AnyAttack, index: int, name: str, key: int,
-                 center_xy: tuple[float, float]) -> None:
+                 jmap: JunctionMap) -> None:
         self.inner = inner
         self.agent_id = inner.agent_id
         self.attack = attack
@@ -227,19 +242,21 @@ class Attacker:
         self._key = key
         self._purpose = _PURPOSE_BASE + 16 * index
         self._hash = np.uint64(id_hash(inner.agent_id))
-        self._center = center_xy
+        self._center = (jmap.center_x_m, jmap.center_y_m)
+        self._tls_id = jmap.tls_id
+        self._links = 1 + max((m.tls_link_index for m in jmap.movements), default=-1)
         self._t0_ns, self._t1_ns = _window_ns(attack)
         self._on = False
         self._frozen: Beacon | None = None  # its beacon when the attack began
         self._held: deque[Beacon] = deque()  # delayed_messages
-        self._heard: dict[str, Beacon] = {}  # data_replay: the newest beacon per sender
+        self._heard: dict[str, Beacon] = {}  # the newest beacon per sender it overheard
         self._target: str | None = None
         self._extra = 0  # frames it added: those it sends after are numbered past them
 
     @property
     def listens(self) -> tuple[str, ...]:
         own = tuple(self.inner.listens)
-        if isinstance(self.attack, DataReplay) and "Beacon" not in own:
+        if isinstance(self.attack, DataReplay | RogueRsu) and "Beacon" not in own:
             return (*own, "Beacon")
         return own
 
@@ -252,7 +269,7 @@ class Attacker:
         return tuple(getattr(self.inner, "reacts", ()))
 
     def step(self, step: StepInput) -> StepOutput:
-        if isinstance(self.attack, DataReplay):
+        if isinstance(self.attack, DataReplay | RogueRsu):
             step = self._overhear(step)
         out = self.inner.step(step)
         on = self._t0_ns <= step.t_ns < self._t1_ns
@@ -303,6 +320,8 @@ class Attacker:
                 out.append(self._numbered(frame))
         if isinstance(self.attack, DelayedMessages):
             out += self._due(t_ns)
+        if isinstance(self.attack, RogueRsu) and frames:
+            out += self._forged(self.attack, out[-1] if out else frames[-1], t_ns)
         return out
 
     def _draw(self, sub: int, k: int) -> float:
@@ -350,6 +369,28 @@ class Attacker:
         if isinstance(a, GridSybil):
             return [self._numbered(b), *self._ghosts(b, a)]
         return [self._numbered(b)]  # fake_ev: its agent is an EV's
+
+    def _forged(self, a: RogueRsu, own: Frame, t_ns: int) -> list[Frame]:
+        """What a road-side unit would send, forged: an all-green light and a slot of its
+        own for each vehicle it heard lately, numbered after `own`, the last it sends."""
+        header: dict[str, Any] = {"sender_id": self.agent_id, "station_type": "rsu",
+                  "pos_x_m": own.pos_x_m, "pos_y_m": own.pos_y_m}
+        forged: list[Frame] = [SignalState(
+            **header, seq=0, send_t_ns=t_ns, tls_id=self._tls_id, state="G" * self._links,
+            phase=0, next_change_t_ns=-1)]
+        arrive = t_ns + s_to_ns(a.lead_s)
+        for vehicle in sorted(self._heard):
+            if self._heard[vehicle].send_t_ns >= t_ns - _HEARD_NS:
+                forged.append(Reservation(
+                    **header, seq=0, send_t_ns=t_ns, dest=(vehicle,),
+                    platoon_id=f"{self.agent_id}/{vehicle}", arrive_t_ns=arrive,
+                    clear_t_ns=arrive + s_to_ns(a.valid_s), target_speed_mps=a.target_speed_mps,
+                    valid_until_ns=t_ns + s_to_ns(a.valid_s),
+                    revision=FORGED_REVISION + t_ns // 1_000_000,
+                    late_tolerance_ns=s_to_ns(a.valid_s)))
+        self._extra += len(forged)
+        return [msgspec.structs.replace(frame, seq=own.seq + j)
+                for j, frame in enumerate(forged, start=1)]
 
     def _replayed(self, b: Beacon) -> Beacon:
         if self._target is None and self._heard:

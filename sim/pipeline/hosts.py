@@ -102,8 +102,7 @@ def build_host(spec: HostSpec) -> AgentHost:
     ctx = VehicleContext(jmap=spec.jmap, agents=spec.agents, step_ns=spec.step_ns)
     make = controller.vehicle_factory(ctx)
     if spec.attacks:
-        make = with_attackers(make, spec.attacks, spec.attack_key,
-                              (spec.jmap.center_x_m, spec.jmap.center_y_m), spec.step_ns)
+        make = with_attackers(make, spec.attacks, spec.attack_key, spec.jmap, spec.step_ns)
     return AgentHost(spec.name, make_agent=make, security=security)
 
 

@@ -13,8 +13,11 @@ from agents import attacks as at
 from agents.ev import EvAgent
 from agents.vehicle import VehicleAgentConfig
 from comms.agent import Agent, StepInput, StepOutput
-from comms.frames import Beacon, EvRequest, Frame
-from comms.wire import Spawn
+from comms.frames import Beacon, EvRequest, Frame, Reservation, SignalState
+from comms.security.authority import Authority
+from comms.security.layer import SecurityLayer
+from comms.security.policy import SecurityConfig
+from comms.wire import Delivery, Spawn
 from sim.controllers import VehicleContext, controller_spec
 from tests import factories as f
 
@@ -37,7 +40,7 @@ def _drive(attack: at.AnyAttack | None, key: int = KEY, spawn: Spawn | None = No
     """A car on N_in at 10 m/s, 40 steps; with `heard`, it hears v7's beacons (another
     car on W_in, standing)."""
     spawn = spawn or f.spawn("v1")
-    make = _honest if attack is None else at.with_attackers(_honest, (attack,), key, CENTER,
+    make = _honest if attack is None else at.with_attackers(_honest, (attack,), key, JMAP,
                                                            STEP)
     agent = make(spawn, 0)
     outs = []
@@ -181,11 +184,44 @@ def test_grid_sybil_sends_ghosts_in_a_column_behind_it() -> None:
     assert all(not _beacons(outs, "v1~1")[k] for k in range(30, STEPS))
 
 
+def test_a_rogue_rsu_forges_a_green_light_and_slots_for_whom_it_hears() -> None:
+    outs, agent = _drive(at.RogueRsu(lead_s=2.0, **WINDOW), heard=True)
+    assert "Beacon" in agent.listens
+    own = _beacons(outs)
+    assert all(own[k] == HONEST[k] for k in range(10))
+    for k in range(10, STEPS):  # its own beacons tell the truth, numbered past its forgeries
+        assert [msgspec.structs.replace(b, seq=0) for b in own[k]] == [
+            msgspec.structs.replace(b, seq=0) for b in HONEST[k]]
+    assert all(isinstance(x, Beacon) for k in range(30, STEPS) for x in outs[k].frames)
+    mine = [x for out in outs for x in out.frames]
+    seqs = [x.seq for x in mine]
+    assert seqs == sorted(set(seqs))  # its forgeries numbered among its own frames
+    for k in IN:
+        forged = [x for x in outs[k].frames if not isinstance(x, Beacon)]
+        light, grant = forged
+        assert isinstance(light, SignalState) and isinstance(grant, Reservation)
+        assert (light.sender_id, light.station_type, light.state) == ("v1", "rsu", "G" * 12)
+        assert grant.dest == ("v7",) and grant.arrive_t_ns == k * STEP + 2 * S
+        assert grant.revision >= at.FORGED_REVISION
+    victim = _honest(f.spawn("v7", route=("W_in", "E_out")), 0)
+    victim.step(StepInput(12, 12 * STEP, f.state("v7", lane_id="W_in_0"), tuple(
+        x for x in outs[12].frames if not isinstance(x, Beacon))))
+    assert victim.valid_reservation(12 * STEP).sender_id == "v1"  # type: ignore[attr-defined]
+    # Unsecured, a car takes the forged slot; secured, the forgery never reaches it.
+    authority = Authority(SecurityConfig(mode="signed"), 1)
+    rogue, screen = (SecurityLayer(authority.host(vehicles=True)) for _ in range(2))
+    rogue.enrol("v1", "car", 0)
+    signed = rogue.sign("v1", list(outs[12].frames))
+    screen.screen([Delivery(arrival_t_ns=12 * STEP + 10**6, to=("v7",), frame=x)  # type: ignore[arg-type]
+                   for x in signed], {}, {"v7"})
+    assert screen.report().verdicts == {"accepted": 1, "no_permission": 2}
+
+
 def test_a_fake_ev_runs_an_evs_agent_on_a_cars_spawn() -> None:
     attack = at.FakeEv(**WINDOW)
     early, _ = _drive(attack)  # departs at step 0: before its window, it stays a car
     assert all(b.station_type == "car" for bs in _beacons(early).values() for b in bs)
-    make = at.with_attackers(_honest, (attack,), KEY, CENTER, STEP)
+    make = at.with_attackers(_honest, (attack,), KEY, JMAP, STEP)
     agent = make(f.spawn("v1"), 15)
     assert isinstance(agent.inner, EvAgent)  # type: ignore[attr-defined]
     out = agent.step(StepInput(15, 15 * STEP, f.state("v1", dist_to_stop_m=100.0), ()))

@@ -56,6 +56,11 @@ agents = ["v0010"]
 [[attacks]]
 kind = "fake_ev"
 agents = ["v0011"]
+[[attacks]]
+kind = "rogue_rsu"
+agents = ["v0012"]
+t0_s = 10.0
+t1_s = 20.0
 """
 
 
@@ -70,6 +75,7 @@ class Log:
         self.attacks: list[tuple[str, dict]] = []
         self.departed: dict[str, str] = {}
         self.delivered_from: set[str] = set()
+        self.delivered: list[tuple[str, str, str]] = []  # (sender, frame type, receiver)
         for topic, record, t in iter_records(mcap):
             if topic == "/v2x/tx":
                 for frame in record.frames:  # type: ignore[attr-defined]
@@ -86,6 +92,8 @@ class Log:
                 self.departed.update({s.vehicle_id: s.type_id for s in record.vehicles})  # type: ignore[attr-defined]
             elif topic == "/v2x/delivered":
                 self.delivered_from.update(record.sender)  # type: ignore[attr-defined]
+                self.delivered += [(s, ft, r) for s, ft, r in zip(  # type: ignore[attr-defined]
+                    record.sender, record.frame_type, record.receiver, strict=True)]
 
     def claims(self, vehicle: str) -> list[tuple[Beacon, tuple[float, float, float]]]:
         """Each beacon of the vehicle with its ground truth (x, y, speed) when it was sent."""
@@ -108,8 +116,8 @@ def test_every_attacker_logs_its_start(run: Log) -> None:
     started = {(v, d["kind"]) for v, d in run.attacks if d["event"] == "start"}
     assert started == {(f"v{i:04d}", kind) for i, kind in enumerate((
         "const_pos", "const_pos_offset", "random_pos", "random_pos_offset", "const_speed",
-        "eventual_stop", "data_replay", "delayed_messages", "dos", "grid_sybil", "fake_ev"),
-        start=1)}
+        "eventual_stop", "data_replay", "delayed_messages", "dos", "grid_sybil", "fake_ev",
+        "rogue_rsu"), start=1)}
 
 
 def test_position_lies(run: Log) -> None:
@@ -168,3 +176,12 @@ def test_a_car_claims_the_ev_role(run: Log) -> None:
     frames = run.frames["v0011"]
     assert any(isinstance(x, EvRequest) for x in frames)
     assert all(x.station_type == "ev" for x in frames)  # type: ignore[attr-defined]
+
+
+def test_a_rogue_rsu_forges_lights_and_slots_that_vehicles_hear(run: Log) -> None:
+    forged = [x for x in run.frames["v0012"] if not isinstance(x, Beacon)]
+    assert {type(x).__name__ for x in forged} == {"SignalState", "Reservation"}
+    assert all(x.station_type == "rsu" and 10 * NS <= x.send_t_ns < 20 * NS  # type: ignore[attr-defined]
+               for x in forged)
+    heard = {r for s, ft, r in run.delivered if s == "v0012" and ft == "Reservation"}
+    assert heard and "v0012" not in heard  # slots it forged for others reached them
