@@ -62,7 +62,8 @@ DECODERS = {
 
 
 def fast(n: int) -> settings:
-    """n examples, derandomized (CI sees the same cases every time), no deadline."""
+    """n examples, derandomized (the same code gets the same cases: hypothesis also draws
+    on constants it finds in the source, so an edit may change them), no deadline."""
     return settings(max_examples=n, deadline=None, database=None, derandomize=True,
                     suppress_health_check=list(HealthCheck))
 
