@@ -275,3 +275,38 @@ def test_a_host_that_stops_answering_aborts_the_run(tmp_path: Path) -> None:
     message = str(bg.error)
     assert "vehicles" in message
     assert "did not answer" in message
+
+
+# -- a road-side unit that restarts with its state lost -----------------------------------
+
+RESTART = """
+[[faults]]
+kind = "rsu_outage"
+t0_s = 20
+t1_s = 30
+restart = true
+"""
+
+
+def test_an_rsu_that_restarts_with_its_state_lost_is_failed_safe_and_recovered_from(
+        smoke_run: Callable[..., CliRun], tmp_path: Path) -> None:
+    """vtl-ev's ITC silent from 20 s to 30 s of the smoke ramp's peak, then started anew
+    with nothing of its plan: no collision; cars that reach their line without a valid
+    reservation stop there (counted); the new ITC plans again, and the cars cross."""
+    profile = tmp_path / "restart.toml"
+    profile.write_text(RESTART)
+    run = smoke_run("--controller", "vtl-ev", "--set", f'fault_profile="{profile}"')
+    s = run.summary
+    assert s["collisions"] == 0 and s["conflict_overlaps"] == 0
+    assert s["failsafe_stops"] > 0
+    reservations = [(t_ns, f) for topic, r, t_ns in iter_records(run.mcap) if topic == "/v2x/tx"
+                    for f in r.frames if type(f).__name__ == "Reservation"]  # type: ignore[attr-defined]
+    silent = [t for t, _ in reservations if 20e9 < t < 30e9]
+    after = [t for t, _ in reservations if t >= 30e9]
+    assert not silent and after
+    crossed_after = set()
+    for topic, r, t_ns in iter_records(run.mcap):
+        if topic == "/sim/ground_truth" and t_ns > 31e9:
+            crossed_after |= {vid for vid, d in zip(r.ids, r.dist_to_stop_m,  # type: ignore[attr-defined]
+                                                    strict=True) if -5 < d < 0}
+    assert crossed_after  # vehicles cross the junction again once the new ITC has planned
