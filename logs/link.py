@@ -73,11 +73,28 @@ class _Bucket:
     aoi_unheard: int = 0
 
     def of(self, frame_type: str) -> _TypeStats:
-        return self.types.setdefault(frame_type, _TypeStats())
+        stats = self.types.get(frame_type)
+        if stats is None:
+            stats = self.types[frame_type] = _TypeStats()
+        return stats
 
 
 def _distance_bins(distance_m: list[float]) -> npt.NDArray[np.int64]:
     return np.minimum((np.asarray(distance_m) // BIN_M).astype(np.int64), _N_DIST - 1)
+
+
+def _by_type(frame_type: list[str]) -> list[tuple[str, npt.NDArray[np.bool_] | None]]:
+    """Each frame type of a record's copies, with its rows (None: all of them)."""
+    kinds = set(frame_type)
+    if len(kinds) == 1:
+        return [(kinds.pop(), None)]
+    types = np.asarray(frame_type, dtype=object)
+    return [(kind, types == kind) for kind in sorted(kinds)]
+
+
+def _counts(bins: npt.NDArray[np.int64]) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+    """The distinct histogram bins and how many of each (to add to a histogram)."""
+    return np.unique(np.clip(bins, 0, _N_BINS - 1), return_counts=True)
 
 
 class Link:
@@ -91,6 +108,11 @@ class Link:
         self._heard_sent_ns: dict[str, int] = {}  # vehicle -> newest beacon at the ITC, sent
         self._has_distance = False
         self._has_sent = False
+        # Of the latest record of copies, for the metrics: copies by frame type, the sum
+        # of their latencies (delivered), the drops by (frame type, reason).
+        self.counts: dict[str, int] = {}
+        self.latency_ns = 0
+        self.by_reason: Counter[tuple[str, str]] = Counter()
 
     def __call__(self, topic: str, record: Any, t_ns: int) -> None:
         if isinstance(record, r.RunSetup):
@@ -114,41 +136,70 @@ class Link:
         return [self._run]
 
     def _delivered(self, rec: r.Delivered, t_ns: int) -> None:
-        types = np.asarray(rec.frame_type, dtype=object)
-        latency_ms = np.asarray(rec.latency_ns, dtype=np.float64) / NS_PER_MS
+        """Per frame type (each computed once, added to the run's and the segment's)."""
+        self.counts = {}
+        if not rec.frame_type:
+            return
+        latency_ns = np.asarray(rec.latency_ns, dtype=np.int64)
+        self.latency_ns = int(latency_ns.sum())
+        latency_ms = latency_ns.astype(np.float64) / NS_PER_MS
+        bins = (latency_ms / _HIST_MS).astype(np.int64)
         dist = _distance_bins(rec.distance_m) if rec.distance_m else None
         self._has_distance |= dist is not None
-        for bucket in self._targets(t_ns):
-            for frame_type in set(rec.frame_type):
-                rows = types == frame_type
+        targets = self._targets(t_ns)
+        for frame_type, rows in _by_type(rec.frame_type):
+            every = slice(None) if rows is None else rows
+            n = len(latency_ms) if rows is None else int(rows.sum())
+            self.counts[frame_type] = n
+            latency_sum = float(latency_ms[every].sum())
+            seen, times = _counts(bins[every])
+            near = None if dist is None else np.bincount(dist[every], minlength=_N_DIST)
+            for bucket in targets:
                 stats = bucket.of(frame_type)
-                stats.delivered += int(rows.sum())
-                _hist_add(stats.latency, latency_ms[rows])
-                stats.latency_sum_ms += float(latency_ms[rows].sum())
-                if dist is not None:
-                    np.add.at(stats.dist_delivered, dist[rows], 1)
-        if rec.sent_ns:
+                stats.delivered += n
+                stats.latency[seen] += times
+                stats.latency_sum_ms += latency_sum
+                if near is not None:
+                    stats.dist_delivered += near
+        if rec.sent_ns and ITC_ID in rec.receiver:
             self._has_sent = True
-            for sender, receiver, frame_type, sent in zip(rec.sender, rec.receiver,
-                                                          rec.frame_type, rec.sent_ns,
-                                                          strict=True):
-                if receiver == ITC_ID and frame_type == "Beacon" and sent > (
-                        self._heard_sent_ns.get(sender, -1)):
-                    self._heard_sent_ns[sender] = sent
+            # The beacons that reached the ITC: the newest sent of each vehicle.
+            to_itc = np.flatnonzero((np.asarray(rec.receiver, dtype=object) == ITC_ID)
+                                    & (np.asarray(rec.frame_type, dtype=object) == "Beacon"))
+            heard, senders, sent_ns = self._heard_sent_ns, rec.sender, rec.sent_ns
+            for i in to_itc.tolist():
+                sender, sent = senders[i], sent_ns[i]
+                if sent > heard.get(sender, -1):
+                    heard[sender] = sent
+        elif rec.sent_ns:
+            self._has_sent = True
 
     def _dropped(self, rec: r.Dropped, t_ns: int) -> None:
-        types = np.asarray(rec.frame_type, dtype=object)
-        reasons = np.asarray(rec.reason, dtype=object)
-        on_air = ~np.isin(reasons, NOT_THE_CHANNEL)
+        self.counts = {}
+        if not rec.frame_type:
+            return
+        # Drops by frame type and reason, counted once.
+        self.by_reason = Counter(zip(rec.frame_type, rec.reason, strict=True))
         dist = _distance_bins(rec.distance_m) if rec.distance_m else None
-        for bucket in self._targets(t_ns):
-            for frame_type in set(rec.frame_type):
-                rows = types == frame_type
+        on_air = None
+        if dist is not None:
+            reasons = np.asarray(rec.reason, dtype=object)
+            on_air = ~np.isin(reasons, NOT_THE_CHANNEL)
+        targets = self._targets(t_ns)
+        for frame_type, rows in _by_type(rec.frame_type):
+            causes = {why: n for (kind, why), n in self.by_reason.items() if kind == frame_type}
+            self.counts[frame_type] = sum(causes.values())
+            lost = sum(n for why, n in causes.items() if why not in NOT_THE_CHANNEL)
+            far = None
+            if dist is not None and on_air is not None:
+                keep = on_air if rows is None else rows & on_air
+                far = np.bincount(dist[keep], minlength=_N_DIST)
+            for bucket in targets:
                 stats = bucket.of(frame_type)
-                stats.by_cause.update(reasons[rows].tolist())
-                stats.lost += int((rows & on_air).sum())
-                if dist is not None:
-                    np.add.at(stats.dist_lost, dist[rows & on_air], 1)
+                stats.by_cause.update(causes)
+                stats.lost += lost
+                if far is not None:
+                    stats.dist_lost += far
 
     def _age(self, rec: r.GroundTruth, t_ns: int) -> None:
         if not self._has_sent:

@@ -239,24 +239,31 @@ class Metrics:
     def _on_Transmitted(self, rec: r.Transmitted, t_ns: int) -> None:
         for bucket in self._targets(t_ns):
             bucket.frames_sent += len(rec.frames)
-        for frame_type, n in Counter(type(f).__name__ for f in rec.frames).items():
-            self._type_counter(frame_type)["sent"] += n
+        for frame_class, n in Counter(map(type, rec.frames)).items():
+            self._type_counter(frame_class.__name__)["sent"] += n
 
     def _type_counter(self, frame_type: str) -> Counter[str]:
         return self._by_type.setdefault(frame_type, Counter())
 
+    # The copies by frame type (and drop reason), and their latencies, the link measures
+    # counted when they were fed the same record, just before.
     def _on_Delivered(self, rec: r.Delivered, t_ns: int) -> None:
         for bucket in self._targets(t_ns):
             bucket.frames_delivered += len(rec.sender)
-        self._latency_sum_ns += sum(rec.latency_ns)
-        for frame_type, n in Counter(rec.frame_type).items():
+        if not rec.frame_type:
+            return
+        self._latency_sum_ns += self.link.latency_ns
+        for frame_type, n in self.link.counts.items():
             self._type_counter(frame_type)["delivered"] += n
 
     def _on_Dropped(self, rec: r.Dropped, t_ns: int) -> None:
         for bucket in self._targets(t_ns):
             bucket.frames_dropped += len(rec.sender)
-        self._drop_reasons.update(rec.reason)
-        for frame_type, n in Counter(rec.frame_type).items():
+        if not rec.frame_type:
+            return
+        for (_, reason), n in self.link.by_reason.items():
+            self._drop_reasons[reason] += n
+        for frame_type, n in self.link.counts.items():
             self._type_counter(frame_type)["dropped"] += n
 
     def _on_SecurityVerdicts(self, rec: r.SecurityVerdicts, t_ns: int) -> None:

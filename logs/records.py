@@ -2,7 +2,9 @@
 
 Every record of step k has log_time t_k (sim time, ns). Per-step records are
 columnar (lists of equal length) to keep the file and the writing cheap. The
-JSON Schema of each topic is generated from its Struct.
+JSON Schema of each topic is generated from its Struct. In a log of format 3 the
+bulky topics (ground truth, frames sent, copies delivered and dropped) are stored packed
+(logs.packing), and read back as these very records.
 
 A log stands alone: besides the records it holds, as metadata, the run's name, its
 resolved configuration, the versions that made it and the log format (`LOG_FORMAT`),
@@ -19,8 +21,10 @@ from comms.junction_map import JunctionMap
 from comms.wire import AgentLog, AnyCommand, Spawn
 
 # The log format: 1, logs made before it was recorded (no /map/junction, no attachments);
-# 2, self-contained logs. A reader refuses a log of a newer format than it knows.
-LOG_FORMAT = 2
+# 2, self-contained logs; 3, the bulky topics packed (logs.packing; each channel says how
+# its messages are encoded, so a log of format 3 may also be all JSON, record.packed off).
+# A reader reads them all and refuses a log of a newer format than it knows.
+LOG_FORMAT = 3
 
 
 class RunSetup(msgspec.Struct, frozen=True, kw_only=True):

@@ -69,8 +69,17 @@ class SumoConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_field
 
 
 class RecordConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """What a run writes beside its run.mcap; never what it measures (not in the run's
-    name). The log itself is always written whole."""
+    """How a run writes its run.mcap and what it writes beside it; never what it measures
+    (not in the run's name). The log itself is always written whole and exact."""
+
+    # run.mcap's bulky topics (ground truth, frames sent, copies delivered and dropped)
+    # packed: msgpack, each record as it was, bit for bit, in a fraction of the bytes
+    # (logs.packing; log format 3), read back by vtl from the log's start; false: every
+    # topic as JSON, each message readable on its own by any MCAP tool, 5-40 times larger
+    packed: bool = True
+    # run.mcap written by a process of its own beside the run (logs.recorder): the run's
+    # main thread only encodes each record and hands it over; false: in that thread
+    background: bool = True
 
     # scene.mcap in the run's directory: the run as a Foxglove scene, written as it goes
     # (what `vtl replay foxglove` derives from run.mcap; docs/replay.md)

@@ -67,7 +67,9 @@ class StepRecorder:
         if answers.logs:
             write("/agents/log", rec.AgentLogs(logs=answers.logs), t)
         if answers.frames:
-            encoded = b'{"frames":[' + b",".join(answers.frames_json) + b"]}"
+            encoded = None  # the frames' JSON as the hosts sent it, where it is written so
+            if not self.recorder.packs("/v2x/tx"):
+                encoded = b'{"frames":[' + b",".join(answers.frames_json) + b"]}"
             write("/v2x/tx", rec.Transmitted(frames=answers.frames),  # type: ignore[arg-type]
                   t, encoded)
 

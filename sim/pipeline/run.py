@@ -197,7 +197,8 @@ class Run:
         configuration, the scenario's files and the junction's map."""
         cfg = self.cfg
         self._scenes = self._scene_sinks()
-        recorder = Recorder(self.out_dir / MCAP_FILE, sinks=(self.metrics, *self._scenes))
+        recorder = Recorder(self.out_dir / MCAP_FILE, sinks=(self.metrics, *self._scenes),
+                            packed=cfg.record.packed, background=cfg.record.background)
         recorder.metadata("log", {"format": str(rec.LOG_FORMAT)})
         recorder.metadata("run", {"name": self.name, "run_id": self.run_id,
                                   "seed": str(cfg.seed), "layout": cfg.layout})

@@ -19,11 +19,10 @@ from pathlib import Path
 import msgspec
 import numpy as np
 import pandas as pd
-from mcap.exceptions import McapError
-from mcap.records import Channel, Message
-from mcap.stream_reader import StreamReader
 
 from comms.units import NS_PER_S
+from logs.reader import LogError, RunLog, iter_records
+from logs.records import GroundTruth, RunSetup
 from sim.config import RunConfig
 from sim.pipeline.run import MCAP_FILE
 from sim.studies.common import ReportError, legend, pyplot, t95
@@ -199,16 +198,6 @@ def plot_metric(agg: pd.DataFrame, series: list[str], fig: MetricFigure, path: P
     plt.close(figure)
 
 
-class _Setup(msgspec.Struct):
-    zone_radius_m: float
-    segments_s: list[float]
-    segments_pcu_per_lane_h: list[float]
-
-
-class _Truth(msgspec.Struct):
-    dist_to_stop_m: list[float]
-
-
 @dataclass(frozen=True)
 class QueueSeries:
     """The queue of one run each simulated second (as logs.metrics counts it)."""
@@ -223,33 +212,26 @@ class QueueSeries:
 def queue_series(mcap_path: Path) -> QueueSeries:
     """Recompute the queue from the run's ground truth: vehicles on the approaches within
     the control zone that have not crossed the stop line, each simulated second."""
-    setup_decoder, truth_decoder = msgspec.json.Decoder(_Setup), msgspec.json.Decoder(_Truth)
-    topics: dict[int, str] = {}
-    setup: _Setup | None = None
+    log = RunLog(mcap_path)
+    setup: RunSetup | None = None
     t_s: list[float] = []
     queue: list[int] = []
-    cut_off = False
     try:
-        with mcap_path.open("rb") as stream:
-            for record in StreamReader(stream).records:
-                if isinstance(record, Channel):
-                    topics[record.id] = record.topic
-                elif isinstance(record, Message):
-                    topic = topics.get(record.channel_id)
-                    if topic == "/run/setup":
-                        setup = setup_decoder.decode(record.data)
-                    elif (topic == "/sim/ground_truth" and setup is not None
-                          and record.log_time % QUEUE_SAMPLE_NS == 0):
-                        dist = truth_decoder.decode(record.data).dist_to_stop_m
-                        zone = setup.zone_radius_m
-                        t_s.append(record.log_time / NS_PER_S)
-                        queue.append(sum(1 for d in dist if 0 <= d <= zone))
-    except (McapError, EOFError, ValueError, OSError):
-        cut_off = True  # the series up to the cut
+        for _, record, t_ns in iter_records(mcap_path, log,
+                                            only={"/run/setup", "/sim/ground_truth"}):
+            if isinstance(record, RunSetup):
+                setup = record
+            elif (isinstance(record, GroundTruth) and setup is not None
+                  and t_ns % QUEUE_SAMPLE_NS == 0):
+                zone = setup.zone_radius_m
+                t_s.append(t_ns / NS_PER_S)
+                queue.append(sum(1 for d in record.dist_to_stop_m if 0 <= d <= zone))
+    except (LogError, OSError):
+        log.truncated = True  # the series up to where it could be read
     if setup is None:
         raise ReportError(f"{mcap_path} holds no /run/setup record: not a vtl run log")
     return QueueSeries(np.array(t_s), np.array(queue, dtype=float), tuple(setup.segments_s),
-                       tuple(setup.segments_pcu_per_lane_h), cut_off)
+                       tuple(setup.segments_pcu_per_lane_h), log.truncated)
 
 
 @dataclass

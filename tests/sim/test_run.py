@@ -7,9 +7,11 @@ import xml.etree.ElementTree as ET
 from collections import defaultdict
 from collections.abc import Callable
 
+import msgspec
 import pytest
 from mcap.reader import make_reader
 
+from logs.packing import PACKED
 from logs.reader import RunLog, iter_records
 from logs.records import LOG_FORMAT, JunctionRecord
 from tests.sim.conftest import CliRun, comparable
@@ -161,6 +163,8 @@ REQUIRED_TOPICS = ("/run/setup", "/map/junction", "/sim/ground_truth", "/sim/dep
 
 
 def test_mcap_has_json_schema_channels(reference: CliRun) -> None:
+    """Every channel has its JSON Schema; the bulky topics are packed (msgpack, log
+    format 3), the rest JSON."""
     with reference.mcap.open("rb") as f:
         summary = make_reader(f).get_summary()
     assert summary is not None
@@ -168,7 +172,7 @@ def test_mcap_has_json_schema_channels(reference: CliRun) -> None:
     for topic in REQUIRED_TOPICS:
         assert topic in channels, topic
         channel = channels[topic]
-        assert channel.message_encoding == "json"
+        assert channel.message_encoding == ("msgpack" if topic in PACKED else "json")
         schema = summary.schemas[channel.schema_id]
         assert schema.encoding == "jsonschema"
         assert isinstance(json.loads(schema.data), dict)
@@ -198,7 +202,10 @@ def test_mcap_log_times_are_steps_and_ordered_per_channel(reference: CliRun) -> 
             assert message.log_time % STEP_NS == 0, (channel.topic, message.log_time)
             assert message.log_time >= last[channel.topic], channel.topic
             last[channel.topic] = message.log_time
-            json.loads(message.data)  # every message is JSON
+            if channel.message_encoding == "msgpack":  # packed (log format 3)
+                assert isinstance(msgspec.msgpack.decode(message.data), dict)
+            else:
+                json.loads(message.data)  # every other message is JSON
             if channel.topic == "/run/summary":
                 summary_data = json.loads(message.data)
     assert messages > 500
