@@ -44,6 +44,7 @@ _FRAME = struct.Struct("<BHqI")
 _JSON, _RECORD, _METADATA, _ATTACHMENT, _SUMMARY_JSON = range(5)
 _FLUSH_BYTES = 1 << 16  # hand over at least this much at once (one write per step or so)
 _PIPE_BYTES = 1 << 20  # the pipe's buffer (Linux), so the caller seldom waits
+_CLOSE_S = 120.0  # how long the writer may take to finish the file once its pipe closes
 
 
 class _Log:
@@ -189,7 +190,8 @@ class WriterError(RuntimeError):
 
 class _Pipe:
     """The caller's end of a background writer: frames buffered, handed over in writes
-    of _FLUSH_BYTES or more."""
+    of _FLUSH_BYTES or more. Once the writer is gone, the first write or the close says
+    so (WriterError, one line); the rest are dropped, so the run ends on that one error."""
 
     def __init__(self, path: Path, packed: bool) -> None:
         self.packed = packed
@@ -201,48 +203,69 @@ class _Pipe:
         # and stop it). A session of its own: a Ctrl-C at the terminal stops the run,
         # which closes the pipe, and then the writer finishes the file.
         self._errors = tempfile.TemporaryFile()  # noqa: SIM115 - closed in close()
+        # Unbuffered: what _flush hands over is in the pipe, or the write failed.
         self._proc = subprocess.Popen(args, stdin=subprocess.PIPE, stderr=self._errors,
-                                      start_new_session=True)
+                                      start_new_session=True, bufsize=0)
         assert self._proc.stdin is not None
         self._stdin = self._proc.stdin
         _widen(self._stdin)
         self._buffer = bytearray()
+        self._failed = False
         self.path = path
 
     def send(self, what: int, topic: int, t_ns: int, data: bytes) -> None:
+        if self._failed:
+            return
         self._buffer += _FRAME.pack(what, topic, t_ns, len(data))
         self._buffer += data
         if len(self._buffer) >= _FLUSH_BYTES:
             self._flush()
 
     def _flush(self) -> None:
-        if not self._buffer:
+        if not self._buffer or self._failed:
             return
-        try:
-            self._stdin.write(self._buffer)
-            self._stdin.flush()
-        except (BrokenPipeError, OSError):
-            self._failed()
+        view = memoryview(bytes(self._buffer))
         self._buffer.clear()
+        try:
+            while view:  # a raw pipe may take part of it (a signal in the middle)
+                view = view[self._stdin.write(view) or 0:]
+        except (OSError, ValueError):  # the writer is gone (EPIPE), or the pipe closed
+            self._fail()
 
     def close(self) -> None:
+        """Hand over the rest, close the pipe and wait for the writer to finish the file
+        (_CLOSE_S at most)."""
         self._flush()
-        with contextlib.suppress(BrokenPipeError, OSError):
+        with contextlib.suppress(OSError):
             self._stdin.close()
-        self._proc.wait()
-        if self._proc.returncode != 0:
-            self._failed()
+        try:
+            self._proc.wait(timeout=_CLOSE_S)
+        except subprocess.TimeoutExpired:
+            self._proc.kill()
+            self._proc.wait()
+        if self._proc.returncode != 0 and not self._failed:
+            self._fail()
         self._errors.close()
 
-    def _failed(self) -> None:
-        self._proc.wait()
+    def _fail(self) -> None:
+        self._failed = True
+        self._buffer.clear()
+        with contextlib.suppress(OSError):
+            self._stdin.close()
+        try:
+            code = self._proc.wait(timeout=_CLOSE_S)
+        except subprocess.TimeoutExpired:  # alive but not reading: stopped, or stuck
+            self._proc.kill()
+            code = self._proc.wait()
         self._errors.seek(0)
-        raise WriterError(_why(self.path, self._proc.returncode, self._errors.read()))
+        raise WriterError(_why(self.path, code, self._errors.read()))
 
 
 def _why(path: Path, code: int | None, err: bytes) -> str:
     lines = err.decode(errors="replace").strip().splitlines()
-    return (f"the writer of {path} stopped (exit status {code})"
+    how = (f"killed by signal {-code}" if code is not None and code < 0
+           else f"exit status {code}")
+    return (f"the writer of {path} stopped ({how}); the log holds what it wrote"
             + (f": {lines[-1]}" if lines else ""))
 
 
@@ -272,25 +295,34 @@ def serve(argv: list[str] | None = None) -> None:
     stdin = sys.stdin.buffer
     with path.open("wb") as out:
         log = _Log(out, packed)
-        while (head := _read(stdin, _FRAME.size)) is not None:
-            what, topic_i, t_ns, size = _FRAME.unpack(head)
-            data = _read(stdin, size)
-            if data is None:
-                break
-            if what == _JSON:
-                log.message(_TOPICS[topic_i], data, t_ns)
-            elif what == _RECORD:
-                topic = _TOPICS[topic_i]
-                log.message(topic, _packed(log, decoders[topic], topic, data, t_ns), t_ns)
-            elif what == _METADATA:
-                name, meta = msgspec.msgpack.decode(data)
-                log.metadata(name, meta)
-            elif what == _ATTACHMENT:
-                name, media_type, content = msgspec.msgpack.decode(data)
-                log.attach(name, content, media_type, t_ns)
-            elif what == _SUMMARY_JSON:
-                log.message(_SUMMARY, data, t_ns)
-        log.finish()
+        try:
+            _copy(stdin, log, decoders)
+        finally:  # on an error too: the file whole up to it (the error itself on stderr)
+            with contextlib.suppress(Exception):
+                log.finish()
+
+
+def _copy(stdin: IO[bytes], log: _Log,
+          decoders: dict[str, msgspec.msgpack.Decoder[Any]]) -> None:
+    """The pipe's frames into the log, until the pipe closes."""
+    while (head := _read(stdin, _FRAME.size)) is not None:
+        what, topic_i, t_ns, size = _FRAME.unpack(head)
+        data = _read(stdin, size)
+        if data is None:
+            break
+        if what == _JSON:
+            log.message(_TOPICS[topic_i], data, t_ns)
+        elif what == _RECORD:
+            topic = _TOPICS[topic_i]
+            log.message(topic, _packed(log, decoders[topic], topic, data, t_ns), t_ns)
+        elif what == _METADATA:
+            name, meta = msgspec.msgpack.decode(data)
+            log.metadata(name, meta)
+        elif what == _ATTACHMENT:
+            name, media_type, content = msgspec.msgpack.decode(data)
+            log.attach(name, content, media_type, t_ns)
+        elif what == _SUMMARY_JSON:
+            log.message(_SUMMARY, data, t_ns)
 
 
 def _packed(log: _Log, decoder: msgspec.msgpack.Decoder[Any], topic: str, data: bytes,

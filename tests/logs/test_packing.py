@@ -23,6 +23,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from comms.frames import FRAME_TYPES, Beacon, Frame
+from comms.security.envelope import Certificate, Envelope, Permission
 from logs import records as rec
 from logs.packing import (
     PACKED,
@@ -45,6 +46,9 @@ STEP_NS = 100_000_000
 IDS = [f"v{i:04d}" for i in range(12)]
 LANES = ["N_in_0", "N_in_1", "S_in_0", ":C_1_0", "E_out_0"]
 ENCODE = msgspec.msgpack.Encoder()
+ENVELOPE = Envelope(psid=32, signature="c2ln", signer=Certificate(
+    subject="v0001", issuer="0011223344556677", valid_from_ns=0, valid_until_ns=10**12,
+    permissions=(Permission(32, ("car",), ("Beacon",)),), key="a2V5"))
 
 Record = tuple[str, msgspec.Struct, int]
 
@@ -123,6 +127,8 @@ def _value(draw: st.DrawFn, annotation: Any) -> Any:
         return draw(st.sampled_from(get_args(annotation)))
     if get_origin(annotation) is tuple:
         return tuple(draw(st.lists(st.sampled_from(["itc", *IDS]), max_size=3)))
+    if annotation == Envelope | msgspec.UnsetType:  # a secured run's frames have one
+        return draw(st.sampled_from([msgspec.UNSET, msgspec.UNSET, ENVELOPE]))
     raise AssertionError(annotation)
 
 
