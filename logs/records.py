@@ -22,9 +22,11 @@ from comms.wire import AgentLog, AnyCommand, Spawn
 
 # The log format: 1, logs made before it was recorded (no /map/junction, no attachments);
 # 2, self-contained logs; 3, the bulky topics packed (logs.packing; each channel says how
-# its messages are encoded, so a log of format 3 may also be all JSON, record.packed off).
+# its messages are encoded). A log all of whose topics are JSON (`record.packed` off,
+# `vtl replay unpack`) is of format 2, as before packing, so an older vtl reads it too.
 # A reader reads them all and refuses a log of a newer format than it knows.
 LOG_FORMAT = 3
+JSON_LOG_FORMAT = 2
 
 
 class RunSetup(msgspec.Struct, frozen=True, kw_only=True):

@@ -1,4 +1,4 @@
-"""The `vtl` command line: `vtl run`, `vtl replay metrics|evs|foxglove|plot|redrive`,
+"""The `vtl` command line: `vtl run`, `vtl replay metrics|evs|foxglove|plot|redrive|unpack`,
 `vtl sweep`, `vtl report`, `vtl config`, `vtl bench`."""
 
 from __future__ import annotations
@@ -256,6 +256,16 @@ def _add_replay_parser(sub: argparse._SubParsersAction) -> None:
                    help="share of the frames drawn as arrows, all copies of each, chosen by a "
                         f"hash of (sender, seq) (default {DEFAULT_FRAMES_SHARE}; 0: none, 1: "
                         "all, a big file)")
+    u = rsub.add_parser(
+        "unpack", help="write the log again with every topic JSON",
+        description="Write the run's log again as `record.packed = false` would have "
+                    "written it: every topic JSON, each message readable on its own by any "
+                    "MCAP tool (and Foxglove's raw message panel); the same records, "
+                    "metadata, attachments and summary, several times the size. vtl reads "
+                    "both alike (docs/replay.md).")
+    u.add_argument("file", type=Path, metavar="FILE.mcap", help="a run's log (run.mcap)")
+    u.add_argument("-o", "--out", type=Path, metavar="OUT.mcap",
+                   help="the JSON log (default: run.json.mcap beside the log)")
     pl = rsub.add_parser(
         "plot", help="draw the run's time-space diagrams, delivery ratio and latency (PNG)",
         description="Draw, from the MCAP log alone: a time-space diagram per approach "
@@ -483,6 +493,8 @@ def _cmd_replay(args: argparse.Namespace) -> int:
         return _cmd_replay_foxglove(args)
     if args.replay_command == "plot":
         return _cmd_replay_plot(args)
+    if args.replay_command == "unpack":
+        return _cmd_replay_unpack(args)
     if args.replay_command == "evs":
         trips, log = ev_trips_from_log(args.file)
         text = (json.dumps([trip_dict(t) for t in trips], indent=2) if args.json
@@ -542,6 +554,21 @@ def _cmd_replay_foxglove(args: argparse.Namespace) -> int:
     print(f"wrote {scene.path} ({scene.size_bytes / 1e6:.1f} MB, {scene.steps} steps, "
           f"{scene.messages} messages, in {scene.wall_s:.1f} s); open it in Foxglove with "
           "docs/foxglove-layout.json")
+    return 0
+
+
+def _cmd_replay_unpack(args: argparse.Namespace) -> int:
+    from logs.replay import unpack_log
+
+    out = args.out if args.out is not None else args.file.parent / "run.json.mcap"
+    if out.is_dir():
+        raise OutDirError(f"-o {out} is a directory: give the log's file name, e.g. "
+                          f"{out / 'run.json.mcap'}")
+    if args.file.is_file():  # a missing log is the reader's one-line error
+        writable_dir(out.parent)
+    log = unpack_log(args.file, out)
+    _warn_if_partial(args.file, log)
+    print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB, every topic JSON)")
     return 0
 
 

@@ -199,7 +199,8 @@ class Run:
         self._scenes = self._scene_sinks()
         recorder = Recorder(self.out_dir / MCAP_FILE, sinks=(self.metrics, *self._scenes),
                             packed=cfg.record.packed, background=cfg.record.background)
-        recorder.metadata("log", {"format": str(rec.LOG_FORMAT)})
+        log_format = rec.LOG_FORMAT if cfg.record.packed else rec.JSON_LOG_FORMAT
+        recorder.metadata("log", {"format": str(log_format)})
         recorder.metadata("run", {"name": self.name, "run_id": self.run_id,
                                   "seed": str(cfg.seed), "layout": cfg.layout})
         recorder.metadata("config", {"json": json.dumps(cfg.to_dict(), sort_keys=True)})

@@ -425,3 +425,34 @@ def test_a_field_that_may_be_unset_unpacks_unset_or_set() -> None:
         assert not msgspec.msgpack.decode(data)["plain"]
         back = unpacker.unpack("/v2x/tx", data, k * STEP_NS)
         assert [f.marks for f in back.frames] == marks  # type: ignore[attr-defined]
+
+
+def test_an_unpacked_log_is_all_json_of_format_2_with_the_same_records(tmp_path: Path) -> None:
+    """`vtl replay unpack`: the packed log again, every topic JSON, of format 2 (what a vtl
+    of before packing reads); the same records, metadata but the format, attachments and
+    summary."""
+    from mcap.reader import make_reader
+
+    from logs.replay import unpack_log
+
+    records = hand_made_run.records()
+    packed = tmp_path / "run.mcap"
+    recorder = Recorder(packed, packed=True)
+    recorder.metadata("log", {"format": str(rec.LOG_FORMAT)})
+    recorder.metadata("run", {"name": "x"})
+    recorder.attach("net.net.xml", b"<net/>", "application/xml")
+    for topic, record, t_ns in records:
+        recorder.write(topic, record, t_ns)
+    recorder.write_summary({"departed": 2}, records[-1][2])
+    recorder.finish()
+    out = tmp_path / "run.json.mcap"
+    unpack_log(packed, out)
+    log, back = read_log(out)
+    assert back == records and log.format == 2 and log.summary == {"departed": 2}
+    assert log.metadata["run"] == {"name": "x"}
+    assert log.attachments == {"net.net.xml": b"<net/>"}
+    with out.open("rb") as f:
+        channels = make_reader(f).get_summary().channels.values()  # type: ignore[union-attr]
+        assert {c.message_encoding for c in channels} == {"json"}
+    with pytest.raises(LogError, match="the log itself"):
+        unpack_log(packed, packed)

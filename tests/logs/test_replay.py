@@ -57,6 +57,20 @@ def test_metrics_from_log_and_the_stored_summary_agree(run_dir: Path) -> None:
 
 
 @pytest.mark.slow
+def test_an_unpacked_log_gives_the_same_summary(capsys: pytest.CaptureFixture[str],
+                                                run_dir: Path, tmp_path: Path) -> None:
+    """`vtl replay unpack`: the run's packed log as all JSON (format 2), several times
+    the size, with the same summary recomputed from it."""
+    out = tmp_path / "run.json.mcap"
+    assert main(["replay", "unpack", str(run_dir / "run.mcap"), "-o", str(out)]) == 0
+    assert "every topic JSON" in capsys.readouterr().out
+    code, text, err = replay(capsys, str(out), "--json")
+    assert code == 0, err
+    assert json.loads(text) == json.loads((run_dir / "summary.json").read_text())
+    assert out.stat().st_size > 3 * (run_dir / "run.mcap").stat().st_size
+
+
+@pytest.mark.slow
 def test_replay_table(capsys: pytest.CaptureFixture[str], run_dir: Path) -> None:
     code, out, err = replay(capsys, str(run_dir / "run.mcap"))
     assert code == 0, err
