@@ -75,7 +75,8 @@ class RecordConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
     # run.mcap's bulky topics (ground truth, frames sent, copies delivered and dropped)
     # packed: msgpack, each record as it was, bit for bit, in a fraction of the bytes
     # (logs.packing; log format 3), read back by vtl from the log's start; false: every
-    # topic as JSON, each message readable on its own by any MCAP tool, 5-40 times larger
+    # topic as JSON, each message readable on its own by any MCAP tool, about ten times
+    # larger (log format 2; `vtl replay unpack` makes that of a packed log)
     packed: bool = True
     # run.mcap written by a process of its own beside the run (logs.recorder): the run's
     # main thread only encodes each record and hands it over; false: in that thread
