@@ -356,6 +356,29 @@ def test_a_background_writer_finishes_the_file_when_its_caller_goes(tmp_path: Pa
     assert back == records[:6] and not log.truncated and log.summary is None
 
 
+def test_a_dead_background_writer_is_one_line_and_no_wait(tmp_path: Path) -> None:
+    """The writer killed under the run: the next hand-over (here the finish) raises one
+    WriterError saying so, at once; nothing after it raises again."""
+    import os
+    import signal
+
+    from logs.recorder import WriterError
+
+    records = hand_made_run.records()
+    recorder = Recorder(tmp_path / "run.mcap", packed=True, background=True)
+    for topic, record, t_ns in records:
+        recorder.write(topic, record, t_ns)
+    pipe = recorder._pipe  # noqa: SLF001 - the writer's process, to kill
+    assert pipe is not None
+    os.kill(pipe._proc.pid, signal.SIGKILL)  # noqa: SLF001
+    pipe._proc.wait(timeout=60)  # noqa: SLF001
+    with pytest.raises(WriterError) as err:
+        recorder.finish()
+    assert "killed by signal 9" in str(err.value) and "\n" not in str(err.value)
+    recorder.write(*records[0])  # the run going down: dropped, not raised again
+    recorder.finish()
+
+
 def test_a_damaged_packed_message_in_a_log_is_one_line(tmp_path: Path) -> None:
     from mcap.writer import Writer
 
