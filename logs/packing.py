@@ -364,9 +364,10 @@ PACKED: dict[str, type[msgspec.Struct]] = {
     "/v2x/delivered": PackedCopies,
     "/v2x/dropped": PackedCopies,
 }
-# What a packed topic needs unpacked before it (the state its predictions come from).
+# What a packed topic needs unpacked before it (the state its predictions come from; the
+# ground truth and the frames sent share one name table), each set closed under NEEDS.
 NEEDS: dict[str, frozenset[str]] = {
-    "/sim/ground_truth": frozenset(),
+    "/sim/ground_truth": frozenset({"/v2x/tx"}),
     "/v2x/tx": frozenset({"/sim/ground_truth"}),
     "/v2x/delivered": frozenset({"/sim/ground_truth", "/v2x/tx"}),
     "/v2x/dropped": frozenset({"/sim/ground_truth", "/v2x/tx"}),

@@ -306,6 +306,35 @@ def test_a_log_of_format_2_still_reads_and_gives_its_metrics(tmp_path: Path) -> 
             "json"}
 
 
+def test_a_packed_topic_read_alone_is_what_it_is_read_with_the_rest(tmp_path: Path) -> None:
+    """`iter_records(only=...)`: each packed topic alone (what it needs unpacked beside it,
+    the name table the ground truth and the frames share) the same records as in a full
+    read."""
+    from logs.packing import NEEDS
+
+    def truth(k: int, ids: list[str]) -> Record:
+        n = len(ids)
+        return ("/sim/ground_truth", rec.GroundTruth(
+            k=k, ids=ids, x_m=[1.0] * n, y_m=[2.0] * n, speed_mps=[3.0] * n,
+            accel_mps2=[0.0] * n, heading_deg=[90.0] * n, lane_id=["N_in_0"] * n,
+            lane_pos_m=[4.0] * n, dist_to_stop_m=[5.0] * n, time_loss_s=[0.0] * n), k * STEP_NS)
+
+    beacon = Beacon(sender_id="itc", station_type="car", seq=0, send_t_ns=STEP_NS, pos_x_m=0.0,
+                    pos_y_m=0.0, heading_deg=0.0, speed_mps=0.0, accel_mps2=0.0,
+                    lane_id="", dist_to_stop_m=-1.0, next_edge_id="", turn="s", length_m=5.0,
+                    reservation_rev=-1)
+    # A name the frames bring ("itc") before one the ground truth brings ("v2").
+    records = [*hand_made_run.records(), truth(90, ["v1"]),
+               ("/v2x/tx", rec.Transmitted(frames=[beacon]), 90 * STEP_NS),
+               truth(91, ["v1", "v2"])]
+    path = write_log(tmp_path / "run.mcap", records, packed=True)
+    every = list(iter_records(path))
+    for topic in PACKED:
+        assert list(iter_records(path, only={topic})) == [
+            x for x in every if x[0] in (topic, "/run/progress")], topic
+        assert all(NEEDS[n] <= NEEDS[topic] | {topic} for n in NEEDS[topic])  # closed
+
+
 def test_packed_channels_say_so_and_carry_their_schema(tmp_path: Path) -> None:
     import jsonschema
     from mcap.reader import make_reader
