@@ -39,6 +39,11 @@ that is not finite counts as 0). Most residuals are 0.
 Decoding a packed record needs the packed records before it (in file order): a reader
 reads a log from its start, as logs.reader does. `record.packed = false` writes every
 topic as JSON instead, readable record by record by any MCAP tool.
+
+A record not of the form a run writes is written as it is (`plain`), and so is one the
+packing fails on (a bug: counted as unexpected; `Packing(strict=True)` raises it
+instead). Each is counted with why (`Packing.as_it_is`), which the recorder writes into
+the log's `packing` metadata.
 """
 
 from __future__ import annotations
@@ -48,7 +53,7 @@ import sys
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, Literal, Union, get_args, get_origin
+from typing import Annotated, Any, Literal, Union, get_args, get_origin
 
 import msgspec
 import numpy as np
@@ -75,7 +80,20 @@ DISTANCE_PLACES = 1  # the copies' distances (sim.pipeline.record rounds them to
 
 
 class PackError(ValueError):
-    """A packed record that does not unpack (a damaged or foreign log)."""
+    """A packed record that does not unpack (a damaged or foreign log), or a record that
+    is not of the form the packing works on (written as it is: `plain`)."""
+
+
+@dataclass
+class AsItIs:
+    """The records of one topic written as they are (`plain`) rather than packed, and why
+    the first of them was: a record not of the form a run writes (a hand-made one, an
+    older log's), or an error in the packing itself (`unexpected`: a bug, which a test
+    must catch; the record is still written, exactly)."""
+
+    records: int = 0
+    unexpected: int = 0
+    first_why: str = ""
 
 
 # -- number columns -------------------------------------------------------------------------
@@ -419,8 +437,18 @@ def _no_truth() -> _Truth:
                   np.zeros((2, 0)), np.zeros((2, 0), dtype=np.int64), [])
 
 
+def _bare(annotation: Any) -> Any:
+    """An annotation without its constraints: `Annotated[float, Meta(...)]` (a frame's
+    domain, comms.frames.Quantity) as float. The packing keeps any value of the bare type
+    exactly; whether it is in the domain is for the decoder of a frame to judge."""
+    while get_origin(annotation) is Annotated:
+        annotation = get_args(annotation)[0]
+    return annotation
+
+
 def _kind(annotation: Any) -> str:
     """How a frame field is packed: f float, i int, s string, o anything else."""
+    annotation = _bare(annotation)
     if annotation is float:
         return "f"
     if annotation is int:
@@ -446,9 +474,10 @@ class _FrameType:
 
 def _set(annotation: Any) -> Any:
     """The annotation of a field that may be unset (`X | UnsetType`), as set (X)."""
+    annotation = _bare(annotation)
     args = get_args(annotation)
     if msgspec.UnsetType in args:
-        rest = tuple(a for a in args if a is not msgspec.UnsetType)
+        rest = tuple(_bare(a) for a in args if a is not msgspec.UnsetType)
         return rest[0] if len(rest) == 1 else Union[rest]  # noqa: UP007
     return annotation
 
@@ -527,7 +556,10 @@ class Packing:
     are read, in file order: both sides keep the same state (names, the latest ground
     truth, who sent what last) and make the same predictions from it."""
 
-    def __init__(self) -> None:
+    def __init__(self, strict: bool = False) -> None:
+        """strict: an error in the packing itself is raised, not written around (tests)."""
+        self.strict = strict
+        self.as_it_is = {t: AsItIs() for t in PACKED}  # what was not packed, and why
         self._names = _Names()  # ground truth and frames sent
         # By name code, with one slot more, always empty (-1, NaN), for a code of -1:
         self._row_of = np.full(1, -1, dtype=np.int64)  # its row in the latest truth
@@ -547,17 +579,41 @@ class Packing:
     def pack(self, topic: str, record: msgspec.Struct, t_ns: int) -> bytes:
         """The record as its packed message (the state moves on as it is written)."""
         sizes = [len(self._names.names), *(len(c.names.names) for c in self._copies.values())]
+        packed: msgspec.Struct | None = None
         try:
             with np.errstate(all="ignore"):
                 packed = self._pack(topic, record, t_ns)
-        except Exception:  # noqa: BLE001 - whatever it was, the record goes as it is
-            packed = None
-        if packed is None:  # not of the form packing counts on: the record as it is
+        except PackError as exc:  # not of the form packing counts on
+            self.count_as_it_is(topic, str(exc))
+        except Exception as exc:  # a bug; the record still goes, as it is, and is counted
+            if self.strict:
+                raise
+            self.count_as_it_is(topic, f"{type(exc).__name__}: {exc}", unexpected=True)
+        if packed is None:
             self._rollback(sizes)
             packed = PACKED[topic](plain=self._encoder.encode(record))  # type: ignore[call-arg]
             with np.errstate(all="ignore"):
                 self._observe_plain(topic, record, t_ns)
         return self._encoder.encode(packed)
+
+    def count_as_it_is(self, topic: str, why: str, unexpected: bool = False) -> None:
+        """One more record of the topic written as it is (`plain`), and why."""
+        count = self.as_it_is[topic]
+        count.records += 1
+        count.unexpected += unexpected
+        if not count.first_why:
+            count.first_why = f"{'unexpected: ' if unexpected else ''}{why}"[:300]
+
+    def as_it_is_metadata(self) -> dict[str, str]:
+        """The log's `packing` metadata: per packed topic, how many of its records were
+        written as they are, and why the first was."""
+        out = {}
+        for topic, count in self.as_it_is.items():
+            out[topic] = str(count.records)
+            if count.records:
+                out[f"{topic} unexpected"] = str(count.unexpected)
+                out[f"{topic} why"] = count.first_why
+        return out
 
     def unpack(self, topic: str, data: bytes, t_ns: int) -> msgspec.Struct:
         """The record of a packed message (the state moves on as it is read)."""
@@ -585,7 +641,8 @@ class Packing:
             state.to_main[size:] = -1
             state.resolved = (-1, -1)
 
-    def _pack(self, topic: str, record: Any, t_ns: int) -> msgspec.Struct | None:
+    def _pack(self, topic: str, record: Any, t_ns: int) -> msgspec.Struct:
+        """The packed record; PackError when it is not of the form packing counts on."""
         if topic == "/sim/ground_truth":
             return self._pack_truth(record, t_ns)
         if topic == "/v2x/tx":
@@ -692,11 +749,14 @@ class Packing:
         truth = self._truth
         return truth.codes if ids == truth.ids else self._codes(ids, new)
 
-    def _pack_truth(self, rec: r.GroundTruth, t_ns: int) -> PackedGroundTruth | None:
+    def _pack_truth(self, rec: r.GroundTruth, t_ns: int) -> PackedGroundTruth:
         n = len(rec.ids)
         columns = [getattr(rec, c) for c in TRUTH_COLUMNS]
-        if len(rec.lane_id) != n or any(len(c) != n for c in columns) or len(set(rec.ids)) != n:
-            return None  # not as a run records it (older logs, hand-made ones): as it is
+        # Not as a run records it (older logs, hand-made ones): as it is.
+        if len(rec.lane_id) != n or any(len(c) != n for c in columns):
+            raise PackError("a ground truth whose columns are not one per vehicle")
+        if len(set(rec.ids)) != n:
+            raise PackError("a ground truth with a vehicle twice")
         new: list[str] = []
         ids = list(rec.ids)
         codes = self._truth_codes(ids, new)
@@ -789,12 +849,12 @@ class Packing:
                 ipred[k] = t_ns
         return fpred, ipred
 
-    def _pack_frames(self, rec: r.Transmitted, t_ns: int) -> PackedFrames | None:
+    def _pack_frames(self, rec: r.Transmitted, t_ns: int) -> PackedFrames:
         frames = rec.frames
         kinds = [type(f).__name__ for f in frames]
         types = list(dict.fromkeys(kinds))
-        if any(t not in self._types for t in types):
-            return None
+        if unknown := [t for t in types if t not in self._types]:
+            raise PackError(f"frames of a type the packing does not know: {unknown[0]}")
         new: list[str] = []
         columns: dict[str, dict[str, Any]] = {}
         all_senders, all_seqs = [], []
@@ -812,7 +872,7 @@ class Packing:
                               dtype=np.float64).reshape(len(spec.floats), m)
             ints = np.array([senders, *(values[i] for i in spec.ints[1:])])
             if ints.dtype.kind not in "iu":
-                return None
+                raise PackError(f"{name} frames with an int field that is not an int")
             ints = ints.astype(np.int64, casting="safe").reshape(len(spec.ints), m)
             res = np.concatenate([floats.view(np.int64) - _clean(fpred).view(np.int64),
                                   ints - ipred])
@@ -971,14 +1031,16 @@ class Packing:
             d[copies] = np.sqrt(dx * dx + dy * dy)
         return d
 
-    def _pack_copies(self, topic: str, rec: Any, t_ns: int) -> PackedCopies | None:
+    def _pack_copies(self, topic: str, rec: Any, t_ns: int) -> PackedCopies:
         delivered = topic == "/v2x/delivered"
         n = len(rec.sender)
         per_copy = rec.latency_ns if delivered else rec.reason
-        if not n or not (len(rec.frame_type) == len(rec.seq) == len(rec.receiver)
-                         == len(per_copy) == n) or len(rec.distance_m) not in (0, n) or (
+        if not n:
+            raise PackError("no copies")  # nothing to pack (a run writes none)
+        if not (len(rec.frame_type) == len(rec.seq) == len(rec.receiver) == len(per_copy)
+                == n) or len(rec.distance_m) not in (0, n) or (
                 delivered and len(rec.sent_ns) not in (0, n)):
-            return None
+            raise PackError("copies whose columns are not one per copy")
         state = self._copies[topic]
         new: list[str] = []
         names = state.names

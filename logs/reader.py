@@ -47,6 +47,14 @@ class RunLog:
         """Its log format (records.LOG_FORMAT); 1 for logs made before it was recorded."""
         return int(self.metadata.get("log", {}).get("format", "1"))
 
+    @property
+    def as_it_is(self) -> dict[str, int]:
+        """Per packed topic, how many of its records the recorder wrote as they are, not
+        packed (its `packing` metadata, written as the log is finished; why the first was:
+        under "<topic> why"); empty for a log that was not packed or not finished."""
+        meta = self.metadata.get("packing", {})
+        return {topic: int(meta[topic]) for topic in PACKED if topic in meta}
+
 
 
 def iter_records(path: Path, log: RunLog | None = None,

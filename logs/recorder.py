@@ -36,6 +36,7 @@ Sink = Callable[[str, msgspec.Struct, int], None]  # (topic, record, log_time_ns
 _CHUNK_BYTES = 256 * 1024  # small chunks: little is lost if the process is killed
 _PROFILE = "vtl"
 _SUMMARY = "/run/summary"
+PACKING_METADATA = "packing"  # per packed topic, its records written as they are
 _TOPICS = list(TOPICS)  # a topic's number on the pipe
 
 # The pipe to a background writer: frames of (what, topic number, t_ns, length), then
@@ -94,6 +95,8 @@ class _Log:
                                     media_type=media_type, data=data)
 
     def finish(self) -> None:
+        if self.packing is not None:  # what was not packed, and why (never unsaid)
+            self.metadata(PACKING_METADATA, self.packing.as_it_is_metadata())
         self._writer.finish()
 
 
@@ -330,9 +333,10 @@ def _packed(log: _Log, decoder: msgspec.msgpack.Decoder[Any], topic: str, data: 
     assert log.packing is not None
     try:
         record = decoder.decode(data)
-    except msgspec.DecodeError:
+    except msgspec.DecodeError as exc:
         # Not a record of its type (a hand-made one, say): kept as it came, for a reader
         # to refuse as it would have refused its JSON.
+        log.packing.count_as_it_is(topic, f"not a record of its type ({exc})")
         return msgspec.msgpack.encode(PACKED[topic](plain=data))  # type: ignore[call-arg]
     return log.packing.pack(topic, record, t_ns)
 

@@ -14,7 +14,7 @@ import json
 import math
 import struct
 from pathlib import Path
-from typing import Any, Literal, get_args, get_origin
+from typing import Annotated, Any, Literal, get_args, get_origin
 
 import msgspec
 import numpy as np
@@ -22,7 +22,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from comms.frames import FRAME_TYPES, Beacon, Frame
+from comms.frames import FRAME_TYPES, Beacon, Frame, Integer, Quantity
 from comms.security.envelope import Certificate, Envelope, Permission
 from logs import records as rec
 from logs.packing import (
@@ -37,7 +37,7 @@ from logs.packing import (
     unpack_floats,
     unpack_ints,
 )
-from logs.reader import LogError, iter_records, read_log
+from logs.reader import LogError, RunLog, iter_records, read_log
 from logs.recorder import Recorder
 from logs.replay import metrics_from_log
 from tests.logs import hand_made_run
@@ -58,12 +58,32 @@ def same_bits(a: msgspec.Struct, b: msgspec.Struct) -> bool:
     return type(a) is type(b) and ENCODE.encode(a) == ENCODE.encode(b)
 
 
+def of_a_runs_form(topic: str, record: Any) -> bool:
+    """Whether a record is of the form a run writes, which the packing must pack (not
+    write as it is): frames of the known types; a ground truth of one value per vehicle
+    in each column, each vehicle once; copies, one value per copy in each column."""
+    if topic == "/v2x/tx":
+        return all(type(f).__name__ in FRAME_TYPES for f in record.frames)
+    if topic == "/sim/ground_truth":
+        n = len(record.ids)
+        return len(set(record.ids)) == n and len(record.lane_id) == n and all(
+            len(getattr(record, c)) == n for c in TRUTH_COLUMNS)
+    n = len(record.sender)
+    return n > 0 and len(record.distance_m) in (0, n) and (
+        topic == "/v2x/dropped" or len(record.sent_ns) in (0, n))
+
+
 def round_trip(records: list[Record]) -> None:
-    packer, unpacker = Packing(), Packing()
+    """Each record packed (an error in the packing raised: strict) and unpacked, bit for
+    bit; one of a run's form packed, never written as it is."""
+    packer, unpacker = Packing(strict=True), Packing()
     for topic, record, t_ns in records:
         data = packer.pack(topic, record, t_ns)
         back = unpacker.unpack(topic, data, t_ns)
         assert same_bits(back, record), (topic, t_ns, record, back)
+        plain = msgspec.msgpack.decode(data)["plain"]
+        assert bool(plain) != of_a_runs_form(topic, record), (topic, t_ns, record)
+    assert not any(count.unexpected for count in packer.as_it_is.values())
 
 
 # -- strategies -----------------------------------------------------------------------------
@@ -117,6 +137,8 @@ def truth_steps(draw: st.DrawFn, steps: int = 6) -> list[Record]:
 
 
 def _value(draw: st.DrawFn, annotation: Any) -> Any:
+    if get_origin(annotation) is Annotated:  # a frame's domain (comms.frames.Quantity):
+        annotation = get_args(annotation)[0]  # packed exactly within it and beyond
     if annotation is float:
         return draw(a_float)
     if annotation is int:
@@ -228,6 +250,91 @@ def test_int_columns_against_a_prediction_or_the_previous_value(values: list[int
     assert unpack_ints(pack_ints(values, pred), pred).tolist() == values
     assert unpack_ints(pack_ints(values)).tolist() == values
     assert unpack_deltas(pack_deltas(values, first, step), first, step).tolist() == values
+
+
+def test_every_number_of_every_frame_type_is_a_number_column() -> None:
+    """A frame field the packing does not recognise is packed as a list of objects (or,
+    where the frames' columns need it, the whole record is written as it is): the numbers
+    of every frame type, of their domain (comms.frames.Quantity, Integer) or bare, are
+    float and int columns; the only fields kept as lists are the addressees and the
+    security envelope."""
+    from logs.packing import _frame_types  # noqa: PLC2701
+
+    specs = _frame_types()
+    assert set(specs) == set(FRAME_TYPES)
+    for name, cls in FRAME_TYPES.items():
+        spec = specs[name]
+        for field, kind in zip(spec.names, spec.kinds, strict=True):
+            annotation = msgspec.structs.fields(cls)[spec.names.index(field)].type
+            if annotation in (Quantity, float):
+                assert kind == "f", (name, field)
+            elif annotation in (Integer, int):
+                assert kind == "i", (name, field)
+            else:
+                assert kind == "s" or field in ("dest", "security"), (name, field, kind)
+        assert {"seq", "send_t_ns"} <= {spec.names[i] for i in spec.ints}, name
+
+
+def test_a_log_says_how_many_records_were_not_packed_and_why(tmp_path: Path) -> None:
+    """The records written as they are (`plain`), per packed topic, and why the first
+    was, in the log's `packing` metadata (RunLog.as_it_is): none in a run's form; a
+    vehicle twice in a ground truth, a float seq in copies, each counted."""
+    records = [(topic, msgspec.structs.replace(r, time_loss_s=[0.0] * len(r.ids))  # type: ignore[attr-defined]
+                if topic == "/sim/ground_truth" else r, t_ns)  # a run's form (with time loss)
+               for topic, r, t_ns in hand_made_run.records()]
+    path = write_log(tmp_path / "run.mcap", records, packed=True)
+    log, _ = read_log(path)
+    assert log.as_it_is == dict.fromkeys(PACKED, 0)
+    t_ns = records[-1][2]
+    twice = next(r for topic, r, _ in records if topic == "/sim/ground_truth" and r.ids)
+    twice = msgspec.structs.replace(twice, k=99, **{  # each vehicle twice
+        c: getattr(twice, c) * 2 for c in ("ids", *TRUTH_COLUMNS, "lane_id")})
+    odd = rec.Delivered(frame_type=["Beacon"], sender=["v1"], seq=[1.5],  # type: ignore[list-item]
+                        receiver=["itc"], latency_ns=[2_000_000])
+    more = [*records, ("/sim/ground_truth", twice, t_ns + STEP_NS),
+            ("/v2x/delivered", odd, t_ns + STEP_NS)]
+    for background in (False, True):
+        path = write_log(tmp_path / f"odd-{background}.mcap", more, packed=True,
+                         background=background)
+        with pytest.raises(LogError):  # the float seq: refused when read, as its JSON is
+            read_log(path)
+        log = RunLog(path)
+        list(iter_records(path, log, only={"/run/setup"}))
+        assert log.as_it_is == {**dict.fromkeys(PACKED, 0), "/sim/ground_truth": 1,
+                                "/v2x/delivered": 1}, background
+        meta = log.metadata["packing"]
+        assert meta["/sim/ground_truth why"] == "a ground truth with a vehicle twice"
+        assert "int" in meta["/v2x/delivered why"]
+        assert meta["/sim/ground_truth unexpected"] == meta["/v2x/delivered unexpected"] == "0"
+    unpacked = write_log(tmp_path / "json.mcap", records, packed=False)
+    assert read_log(unpacked)[0].as_it_is == {}
+
+
+def test_an_error_in_the_packing_is_counted_as_unexpected_or_raised_when_strict() -> None:
+    """A bug in the packing (here: a frame type whose columns it cannot make) never loses
+    the record: it is written as it is and counted as unexpected, with its error; a
+    strict Packing (the tests') raises it."""
+    from logs.packing import _frame_types, _FrameType  # noqa: PLC2701
+
+    def broken(strict: bool) -> Packing:
+        p = Packing(strict=strict)
+        spec = _frame_types()["EvClear"]
+        p._types["EvClear"] = _FrameType(  # noqa: SLF001 - its seq not among its ints
+            spec.cls, spec.names, spec.kinds, spec.types, spec.sender, spec.floats,
+            spec.ints[:1], spec.truth_rows, spec.others)
+        return p
+
+    clear = rec.Transmitted(frames=[FRAME_TYPES["EvClear"](  # type: ignore[list-item]
+        sender_id="e1", station_type="ev", seq=3, send_t_ns=STEP_NS, pos_x_m=1.0, pos_y_m=2.0,
+        lane_id="S_in_0")])
+    packer = broken(strict=False)
+    data = packer.pack("/v2x/tx", clear, STEP_NS)
+    assert same_bits(Packing().unpack("/v2x/tx", data, STEP_NS), clear)
+    count = packer.as_it_is["/v2x/tx"]
+    assert (count.records, count.unexpected) == (1, 1)
+    assert count.first_why.startswith("unexpected: ValueError")
+    with pytest.raises(ValueError):
+        broken(strict=True).pack("/v2x/tx", clear, STEP_NS)
 
 
 def test_a_float_in_an_int_column_is_never_cut() -> None:
@@ -444,6 +551,9 @@ def test_every_record_of_a_real_run_packs_and_unpacks_exactly(lossy_vtl_ev_log: 
         json_bytes += len(msgspec.json.encode(record))
     assert packed_bytes < 0.5 * json_bytes
     assert math.isfinite(packed_bytes)
+    log = RunLog(lossy_vtl_ev_log)  # and so the run's own recorder wrote it
+    list(iter_records(lossy_vtl_ev_log, log, only={"/run/setup"}))
+    assert log.as_it_is == dict.fromkeys(PACKED, 0)
 
 
 def test_a_field_that_may_be_unset_unpacks_unset_or_set() -> None:

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import pytest
 
+from logs.reader import RunLog, iter_records
 from sim.cli import main
 
 # The 50 s smoke ramp, ending with the profile (no drain): a few seconds of wall time.
@@ -31,6 +32,13 @@ class CliRun:
     @property
     def mcap(self) -> Path:
         return self.run_dir / "run.mcap"
+
+    def as_it_is(self) -> dict[str, int]:
+        """Per packed topic, its records the recorder wrote as they are (not packed)."""
+        log = RunLog(self.mcap)
+        for _ in iter_records(self.mcap, log, only={"/run/setup"}):
+            pass
+        return log.as_it_is
 
 
 def cli_run(out_root: Path, *args: str) -> CliRun:

@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 
 from comms.frames import Beacon, EvRequest
+from logs.packing import PACKED
 from logs.reader import iter_records
 from tests.sim.conftest import CliRun
 
@@ -109,6 +110,8 @@ def run(smoke_run: Callable[..., CliRun], tmp_path_factory: pytest.TempPathFacto
     made = smoke_run("--controller", "vtl-ev", "--seed", "1", "--config", str(config))
     assert made.summary["complete"]
     assert "foreign_sender" not in made.summary["radio"].get("rejected", {})
+    # Every frame the attackers forged packed like any other, none written as it is.
+    assert made.as_it_is() == dict.fromkeys(PACKED, 0)
     return Log(made.mcap)
 
 

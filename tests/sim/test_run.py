@@ -181,6 +181,12 @@ def test_mcap_has_json_schema_channels(reference: CliRun) -> None:
         assert summary.statistics.channel_message_counts.get(channels[topic].id, 0) > 0, topic
 
 
+def test_every_record_of_the_bulky_topics_is_packed(reference: CliRun) -> None:
+    """None written as it is (logs.packing's fallback, counted in the log's `packing`
+    metadata): a frame type or field the packing does not know would show here."""
+    assert reference.as_it_is() == dict.fromkeys(PACKED, 0)
+
+
 def test_mcap_metadata_names_config_and_versions(reference: CliRun) -> None:
     with reference.mcap.open("rb") as f:
         metadata = {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}

@@ -9,6 +9,7 @@ from collections.abc import Callable
 import pytest
 
 from comms.security.policy import REJECTIONS
+from logs.packing import PACKED
 from logs.reader import iter_records
 from logs.records import SecurityVerdicts
 from sim.config import resolve_config
@@ -38,6 +39,8 @@ def test_a_signed_vtl_ev_run_accepts_every_honest_frame(
     off = shared_run("--controller", "vtl-ev")
     assert "security_verdicts" not in off.summary
     assert _without_security(s) == _without_security(off.summary)
+    # Its frames with their envelopes packed, none written as it is.
+    assert signed.as_it_is() == dict.fromkeys(PACKED, 0)
     # Every step's verdicts are in the log, and its frames carry their envelopes.
     records = [r for topic, r, _ in iter_records(signed.mcap, only={"/v2x/security"})
                if topic == "/v2x/security"]

@@ -9,6 +9,7 @@ import msgspec
 import pytest
 
 from comms.frames import SignalState
+from logs.packing import PACKED
 from logs.reader import iter_records
 from tests.sim.conftest import CliRun, comparable
 
@@ -40,6 +41,7 @@ def test_vtl_pic_smoke_is_safe_and_the_cars_run_the_light(
     assert run.summary["arrived"] > 0
     kinds, phases = _sent(run)
     assert kinds["SignalState"] > 0 and {0, 3} <= phases  # both greens were shown
+    assert run.as_it_is() == dict.fromkeys(PACKED, 0)  # the cars' lights packed too
 
 
 def test_vtl_pic_ev_waits_less_than_fixed_and_not_without_requests(
