@@ -43,6 +43,14 @@ class Approach(msgspec.Struct, frozen=True, kw_only=True):
     speed_mps: float = 0.0  # the highest speed limit of its lanes (0: not known)
 
 
+class MapLane(msgspec.Struct, frozen=True, kw_only=True):
+    """The geometry of one lane into or out of the junction (a MAP message's lane)."""
+
+    lane_id: str
+    shape: tuple[tuple[float, float], ...]  # centre line, network coordinates, m
+    width_m: float
+
+
 class JunctionMap(msgspec.Struct, frozen=True, kw_only=True):
     """Everything static about the controlled junction."""
 
@@ -53,6 +61,9 @@ class JunctionMap(msgspec.Struct, frozen=True, kw_only=True):
     approaches: tuple[Approach, ...]
     movements: tuple[Movement, ...]
     outbound_edges: tuple[str, ...]
+    # The lanes of its approaches and exits, with their shapes (empty in maps made before
+    # they were recorded): where a vehicle can be (itc.misbehaviour's off-the-map check).
+    lanes: tuple[MapLane, ...] = ()
 
     def approach_of_lane(self, lane_id: str) -> Approach | None:
         for approach in self.approaches:

@@ -9,12 +9,14 @@ restart_all_red_s), as a signal controller does when it starts up.
 from __future__ import annotations
 
 from comms.agent import StepInput, StepOutput
+from comms.frames import Beacon
 from comms.junction_map import JunctionMap
 from comms.radio import Radio
 from comms.units import s_to_ns
 from comms.wire import AgentLog, SetLight
 from itc.config import ItcConfig
 from itc.controller import Controller
+from itc.misbehaviour import LOG_TOPIC, Detector
 from itc.view import ItcView
 
 ITC_ID = "itc"
@@ -29,7 +31,15 @@ class ItcAgent:
         self.jmap = jmap
         self.controller = controller
         self.radio = Radio(ITC_ID, "rsu")
-        self.view = ItcView(view_timeout_ns=s_to_ns(config.view_timeout_s))
+        detection = config.detection
+        # Misbehaviour detection (docs/detection.md): None when it is off
+        self.detector = Detector(detection, jmap) if detection.on else None
+        self.view = ItcView(view_timeout_ns=s_to_ns(config.view_timeout_s),
+                            policy="record" if detection.mode == "off" else detection.mode)
+        self._detection_logs: list[AgentLog] = (
+            [AgentLog(agent_id=ITC_ID, topic=LOG_TOPIC,
+                      data={"event": "on", "mode": detection.mode})]
+            if self.detector is not None else [])
         self._xy = (jmap.center_x_m, jmap.center_y_m)
         self._heard: int | None = None
         self._shown_light: str | None = None
@@ -59,10 +69,23 @@ class ItcAgent:
         """What it takes at arrival, within a step: what its controller answers at once."""
         return tuple(getattr(self.controller, "reacts_to", ()))
 
+    def _detect(self, step: StepInput) -> frozenset[str]:
+        """The senders flagged after this step's beacons were checked (none when off)."""
+        if self.detector is None:
+            return frozenset()
+        beacons = [f for f in step.inbox if isinstance(f, Beacon)]
+        if beacons or not step.event:
+            for event in self.detector.check(step.t_ns, beacons).events:
+                self._detection_logs.append(AgentLog(agent_id=ITC_ID, topic=LOG_TOPIC,
+                                                     data=event))
+        return self.detector.flagged
+
     def step(self, step: StepInput) -> StepOutput:
-        self.view.update(step.t_ns, step.inbox)
+        self.view.update(step.t_ns, step.inbox, self._detect(step))
         decision = self.controller.step(self.view, self.radio, self._xy)
         out = StepOutput(frames=list(decision.frames))
+        if self._detection_logs:
+            out.logs, self._detection_logs = self._detection_logs, []
         if decision.light_state is not None:
             self._wanted = decision.light_state
         light = self._light(step.t_ns)

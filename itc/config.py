@@ -7,6 +7,7 @@ from typing import Annotated
 import msgspec
 
 from comms.quantities import NonNegative, Positive
+from itc.misbehaviour import DetectionConfig
 
 PlatoonSize = Annotated[int, msgspec.Meta(ge=1, le=50)]
 
@@ -59,6 +60,9 @@ class ItcConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     restart_all_red_s: NonNegative = 2.0
     fixed: FixedTimeConfig = FixedTimeConfig()
     etlsa: EtlsaConfig = EtlsaConfig()
+    # Misbehaviour detection on the beacons it receives, and what it does with a flagged
+    # sender (docs/detection.md); off by default
+    detection: DetectionConfig = DetectionConfig()
 
     # -- VTL+EV (controller vtl-ev) ------------------------------------------------
     max_platoon_size: PlatoonSize = 12  # the paper's cap (a ~35 m platoon crosses in one slot)

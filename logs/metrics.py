@@ -54,6 +54,7 @@ import msgspec
 from comms.security.policy import ACCEPTED, REJECTIONS
 from comms.units import NS_PER_S, s_to_ns
 from logs import records as r
+from logs.detection import Detection
 from logs.link import Link
 from logs.safety import Safety
 
@@ -141,6 +142,7 @@ class Metrics:
         self._not_entered: r.NotEntered | None = None  # recorded at the run's end
         self.link = Link()  # the radio's measures (logs.link)
         self.safety = Safety()  # from ground truth (logs.safety)
+        self.detection = Detection()  # misbehaviour detection against who attacked
 
     # -- the sink ---------------------------------------------------------------
     def __call__(self, topic: str, record: msgspec.Struct, t_ns: int) -> None:
@@ -285,6 +287,7 @@ class Metrics:
 
     def _on_AgentLogs(self, rec: r.AgentLogs, t_ns: int) -> None:
         for entry in rec.logs:
+            self.detection.add(entry)
             if entry.topic == "failsafe":
                 for bucket in self._targets(t_ns):
                     bucket.failsafe_stops += 1
@@ -373,6 +376,11 @@ class Metrics:
         out["unfinished"] = out["departed"] - out["arrived"]
         out["waiting_to_enter_at_end"] = self._waiting_to_enter
         out |= self._security_summary()
+        if self.detection.on:  # a run without detection has no such keys
+            detection = self.detection.summary()
+            out["detection_tp_rate"] = detection["tp_rate"]
+            out["detection_fp_rate"] = detection["fp_rate"]
+            out["detection"] = detection
         out["link"] = self.link.details()
         out["pet_by_zone"] = pet_by_zone
         out["radio"] = {

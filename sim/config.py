@@ -262,6 +262,8 @@ class RunConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
             data.pop("end_s")  # nor those of before this
         if self.security.mode == "off":
             data.pop("security")  # nor those without security
+        if not self.itc.detection.on:
+            data["itc"].pop("detection")  # nor those without misbehaviour detection
         # A user's files by their content: the same path with other traffic is another run.
         for key in ("net_file", "routes_file"):
             path = data["network"][key]

@@ -27,7 +27,7 @@ from typing import Annotated
 import msgspec
 import sumolib
 
-from comms.junction_map import Approach, JunctionMap, Movement
+from comms.junction_map import Approach, JunctionMap, MapLane, Movement
 from comms.quantities import Positive
 from logs.records import LaneShape
 
@@ -386,6 +386,7 @@ def read_junction_map(net_path: Path, junction_id: str) -> JunctionMap:
     inbound = _in_link_order(inbound, movements)
     x, y = node.getCoord()
     outbound = [e.getID() for e in node.getOutgoing() if e.getFunction() == ""]
+    exits = [e for e in node.getOutgoing() if e.getFunction() == ""]
     return JunctionMap(
         junction_id=junction_id,
         tls_id=node.getTLSID() or "",
@@ -394,4 +395,10 @@ def read_junction_map(net_path: Path, junction_id: str) -> JunctionMap:
         approaches=tuple(_approach(e) for e in inbound),
         movements=movements,
         outbound_edges=tuple(outbound),
+        lanes=tuple(_map_lane(lane) for edge in (*inbound, *exits) for lane in _map_lanes(edge)),
     )
+
+
+def _map_lane(lane: sumolib.net.lane.Lane) -> MapLane:
+    return MapLane(lane_id=lane.getID(), width_m=lane.getWidth(),
+                   shape=tuple((round(x, 3), round(y, 3)) for x, y, *_ in lane.getShape()))

@@ -90,3 +90,39 @@ def test_a_late_ev_request_does_not_undo_a_newer_clear_or_request() -> None:
     view.update(12 * STEP, (f.ev_clear("ev1", seq=11, t_ns=11 * STEP),))
     view.update(13 * STEP, (f.ev_request("ev1", seq=10, t_ns=10 * STEP),))
     assert view.ev_requests == {}
+
+
+# -- misbehaviour detection's flagged senders (docs/detection.md) ----------------------
+def test_ignore_forgets_a_flagged_sender_and_takes_none_of_its_frames() -> None:
+    view = ItcView(view_timeout_ns=S, policy="ignore")
+    view.update(0, (f.beacon("liar", station="ev"), f.beacon("v2", xy=(10.0, 0.0)),
+                    f.ev_request("liar")))
+    assert set(view.vehicles) == {"liar", "v2"} and set(view.ev_requests) == {"liar"}
+    view.update(STEP, (f.beacon("liar", seq=1, t_ns=STEP, station="ev"),
+                       f.ev_request("liar", seq=1, t_ns=STEP)), flagged=frozenset({"liar"}))
+    assert set(view.vehicles) == {"v2"}
+    assert view.ev_requests == {} and view.new_ev_requests == []
+    # cleared: its next beacon counts again
+    view.update(2 * STEP, (f.beacon("liar", seq=2, t_ns=2 * STEP, station="ev"),))
+    assert view.vehicles["liar"].is_ev
+
+
+def test_obstacle_keeps_a_flagged_sender_but_never_as_an_ev() -> None:
+    view = ItcView(view_timeout_ns=S, policy="obstacle")
+    liar = f.beacon("liar", station="ev")
+    view.update(0, (liar, f.ev_request("liar")), flagged=frozenset({"liar"}))
+    assert view.vehicles["liar"].beacon == liar  # planned for where it says it is
+    assert not view.vehicles["liar"].is_ev
+    assert view.ev_requests == {} and view.new_ev_requests == []
+    view.update(STEP, (f.ev_request("liar", seq=1, t_ns=STEP),), flagged=frozenset({"liar"}))
+    assert view.new_ev_requests == [] and not view.vehicles["liar"].is_ev
+    view.update(2 * STEP, (f.beacon("liar", seq=1, t_ns=2 * STEP, station="ev"),))
+    assert view.vehicles["liar"].is_ev  # no longer flagged
+
+
+def test_record_changes_nothing() -> None:
+    view = ItcView(view_timeout_ns=S)  # policy "record"
+    view.update(0, (f.beacon("liar", station="ev"), f.ev_request("liar")),
+                flagged=frozenset({"liar"}))
+    assert view.vehicles["liar"].is_ev and set(view.ev_requests) == {"liar"}
+    assert view.flagged == frozenset()

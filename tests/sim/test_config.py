@@ -79,8 +79,11 @@ def test_other_volumes_name_the_run_and_leave_the_default_name_alone() -> None:
                 "listen", "external_hosts", "external_timeout_s", "end_s", "fault_profile",
                 "faults", "attacks", "security", "record", "bus"):
         data.pop(key)
+    data["itc"].pop("detection")  # off: left out too
     canonical = json.dumps(data, sort_keys=True).encode()
     assert default.digest() == hashlib.blake2b(canonical, digest_size=4).hexdigest()
+    # Misbehaviour detection on is another run (it may change what the ITC does)
+    assert resolve_config(sets=["itc.detection.mode=record"]).digest() != default.digest()
     assert [s.pcu_per_lane_h for s in custom.volume_profile().segments][2] == 1000.0
     # What a run writes beside its log is not what it measures: the name stays.
     assert resolve_config(sets=["record.foxglove=true"]).digest() == default.digest()

@@ -1,0 +1,473 @@
+"""Misbehaviour detection at the ITC: F2MD's plausibility checks on the beacons it received.
+
+Pure logic, fed only with what reached the ITC (docs/design.md §3) and the junction's
+map: beacons in, verdicts out. Each check is one function that says whether a beacon is
+plausible; `Detector` keeps what the checks need of each sender's past (its recent
+beacons) and turns failed checks into verdicts on senders: a sender is flagged when one
+of its beacons fails a check, and stays flagged for `flag_hold_s` after the last one that
+failed. What the ITC does with a flagged sender is the view's (itc.view, `mode`).
+
+The checks and their defaults follow F2MD (Kamel et al., "F2MD: a framework for
+misbehavior detection", LegacyChecks and F2MDParameters; docs/detection.md): F2MD's
+vehicles beacon at 1 Hz, ours at 10 Hz, so the consistency checks compare a beacon with
+the sender's beacon of about one F2MD beacon interval earlier (`consistency_dt_s`), and
+the beacon frequency check's interval is F2MD's share (0.9) of ours.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from typing import Annotated, Literal, get_args
+
+import msgspec
+import numpy as np
+
+from comms.frames import Beacon
+from comms.junction_map import JunctionMap
+from comms.quantities import NonNegative, Positive, Probability
+from comms.units import s_to_ns
+
+DetectionMode = Literal["off", "record", "ignore", "obstacle"]
+CheckName = Literal["range", "off_map", "speed", "position_consistency", "speed_consistency",
+                    "position_speed", "position_heading", "beacon_frequency",
+                    "sudden_appearance", "overlap"]
+CHECKS: tuple[CheckName, ...] = get_args(CheckName)
+Degrees = Annotated[float, msgspec.Meta(gt=0.0, le=180.0)]
+LOG_TOPIC = "detection"  # the ITC's verdicts on /agents/log
+_INTERNAL_WIDTH_M = 3.2  # a path across the junction: SUMO's default lane width
+# An honest vehicle brakes at exactly its type's decel (4.5 m/s^2, F2MD's limit too): its
+# speeds 1 s apart differ by 4.5 give or take float rounding, which must not fail it.
+_ROUNDING_MPS = 1e-6
+
+
+class DetectionConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """Misbehaviour detection at the ITC (docs/detection.md); off by default."""
+
+    # off: no checks; record: checks run and verdicts are recorded, the controller plans as
+    # without them; ignore: a flagged sender's frames are not used to plan; obstacle: it is
+    # planned for as an ordinary vehicle, never as an EV.
+    mode: DetectionMode = "off"
+    checks: tuple[CheckName, ...] = CHECKS  # the checks that run
+    max_range_m: Positive = 420.0  # F2MD MAX_PLAUSIBLE_RANGE: a claim this far from the RSU
+    max_off_road_m: NonNegative = 2.0  # F2MD MAX_DISTANCE_FROM_ROUTE, beyond a lane's edge
+    max_speed_mps: Positive = 40.0  # F2MD MAX_PLAUSIBLE_SPEED
+    max_accel_mps2: Positive = 3.0  # F2MD MAX_PLAUSIBLE_ACCEL
+    max_decel_mps2: Positive = 4.5  # F2MD MAX_PLAUSIBLE_DECEL
+    position_speed_tolerance_m: NonNegative = 4.0  # F2MD MAX_MGT_RNG
+    max_heading_change_deg: Degrees = 90.0  # F2MD MAX_HEADING_CHANGE
+    # The consistency checks compare a beacon with the sender's newest one generated at
+    # least this much earlier (F2MD's beacon interval), and not more than max_... earlier
+    # (F2MD MAX_TIME_DELTA): an older one says too little.
+    consistency_dt_s: Positive = 1.0
+    max_consistency_dt_s: Positive = 3.1
+    # Two beacons of one sender generated closer than this: too many (F2MD
+    # MAX_BEACON_FREQUENCY 0.9 s at 1 Hz: 0.9 of the 0.1 s of agents.beacon_hz 10).
+    min_beacon_interval_s: NonNegative = 0.09
+    # A sender first heard (or heard again after sudden_appearance_s) this close to the
+    # RSU appeared from nowhere (F2MD MAX_SA_RANGE 210 m, MAX_SA_TIME 2.1 s); not checked
+    # before the ITC has listened for sudden_appearance_s.
+    sudden_appearance_m: NonNegative = 210.0
+    sudden_appearance_s: Positive = 2.1
+    # Two senders' footprints (length from the beacon, this width) overlap by more than
+    # this share of the smaller one (F2MD: 0.5), compared at most overlap_max_dt_s apart
+    # (the other's last beacon moved on at its speed to this one's time).
+    vehicle_width_m: Positive = 1.8  # SUMO's passenger car
+    overlap_share: Probability = 0.5
+    overlap_max_dt_s: NonNegative = 0.5
+    flag_hold_s: NonNegative = 10.0  # a flagged sender stays flagged this long after a failure
+
+    def __post_init__(self) -> None:
+        if self.max_consistency_dt_s < self.consistency_dt_s:
+            raise ValueError(f"max_consistency_dt_s ({self.max_consistency_dt_s}) must be >= "
+                             f"consistency_dt_s ({self.consistency_dt_s})")
+        if len(set(self.checks)) != len(self.checks):
+            raise ValueError("checks must not name a check twice")
+
+    @property
+    def on(self) -> bool:
+        return self.mode != "off"
+
+
+# -- geometry -------------------------------------------------------------------------
+def _direction(heading_deg: float) -> tuple[float, float]:
+    """A unit vector (east, north) of a SUMO heading (0 = north, clockwise)."""
+    rad = math.radians(heading_deg)
+    return math.sin(rad), math.cos(rad)
+
+
+def _dist(ax: float, ay: float, bx: float, by: float) -> float:
+    return math.hypot(ax - bx, ay - by)
+
+
+def footprint(x_m: float, y_m: float, heading_deg: float, length_m: float,
+              width_m: float) -> list[tuple[float, float]]:
+    """The rectangle a vehicle covers: its front at (x, y) (SUMO's position), its length
+    behind it along its heading; corners counter-clockwise."""
+    ex, ey = _direction(heading_deg)
+    nx, ny = -ey, ex  # to its left
+    h = width_m / 2
+    bx, by = x_m - ex * length_m, y_m - ey * length_m
+    return [(x_m - nx * h, y_m - ny * h), (x_m + nx * h, y_m + ny * h),
+            (bx + nx * h, by + ny * h), (bx - nx * h, by - ny * h)]
+
+
+Point = tuple[float, float]
+
+
+def _clip(subject: list[Point], clip: list[Point]) -> list[Point]:
+    """Sutherland-Hodgman: the part of convex `subject` inside convex `clip` (either
+    orientation)."""
+    sign = 1.0 if _signed_area(clip) >= 0 else -1.0
+    out = subject
+    for a, b in zip(clip, clip[1:] + clip[:1], strict=True):
+        out = _clip_edge(out, a, b, sign)
+        if not out:
+            break
+    return out
+
+
+def _signed_area(poly: list[Point]) -> float:
+    return sum(x0 * y1 - x1 * y0
+               for (x0, y0), (x1, y1) in zip(poly, poly[1:] + poly[:1], strict=True)) / 2
+
+
+def _clip_edge(poly: list[Point], a: Point, b: Point, sign: float) -> list[Point]:
+    """The part of poly on the inner side of the line a -> b."""
+    ex, ey = b[0] - a[0], b[1] - a[1]
+
+    def side(p: Point) -> float:
+        return sign * (ex * (p[1] - a[1]) - ey * (p[0] - a[0]))
+
+    kept: list[Point] = []
+    for i, p in enumerate(poly):
+        q = poly[i - 1]
+        sp, sq = side(p), side(q)
+        if (sp >= 0) != (sq >= 0):  # the edge q -> p crosses the line
+            s = sq / (sq - sp)
+            kept.append((q[0] + s * (p[0] - q[0]), q[1] + s * (p[1] - q[1])))
+        if sp >= 0:
+            kept.append(p)
+    return kept
+
+
+def overlap_share(a: list[Point], b: list[Point]) -> float:
+    """The area two convex footprints share, as a share of the smaller one's."""
+    smaller = min(abs(_signed_area(a)), abs(_signed_area(b)))
+    if smaller <= 0:
+        return 0.0
+    common = _clip(a, b)
+    return abs(_signed_area(common)) / smaller if len(common) >= 3 else 0.0
+
+
+class RoadMap:
+    """Where vehicles can be: the centre lines of the junction's lanes and of its paths
+    across it, each with its half width, and the box around them (beyond it the map
+    cannot tell)."""
+
+    def __init__(self, jmap: JunctionMap) -> None:
+        segments: list[tuple[float, float, float, float, float]] = []
+        for lane in jmap.lanes:
+            segments += _segments(lane.shape, lane.width_m / 2)
+        if jmap.lanes:  # without lanes the map knows no roads at all: no box
+            for m in jmap.movements:
+                segments += _segments(m.shape, _INTERNAL_WIDTH_M / 2)
+        self._seg = np.array(segments, dtype=float).reshape(-1, 5)
+        if len(self._seg):
+            xs = np.concatenate([self._seg[:, 0], self._seg[:, 2]])
+            ys = np.concatenate([self._seg[:, 1], self._seg[:, 3]])
+            pad = float(self._seg[:, 4].max())
+            self.box = (float(xs.min()) - pad, float(ys.min()) - pad,
+                        float(xs.max()) + pad, float(ys.max()) + pad)
+        else:
+            self.box = (math.inf, math.inf, -math.inf, -math.inf)
+
+    def covers(self, x_m: float, y_m: float) -> bool:
+        x0, y0, x1, y1 = self.box
+        return x0 <= x_m <= x1 and y0 <= y_m <= y1
+
+    def off_road_m(self, x_m: float, y_m: float) -> float:
+        """How far outside the nearest lane's edges a point is (0 on a lane)."""
+        if not len(self._seg):
+            return 0.0
+        ax, ay, bx, by, half = (self._seg[:, i] for i in range(5))
+        dx, dy = bx - ax, by - ay
+        length2 = dx * dx + dy * dy
+        s = np.clip(((x_m - ax) * dx + (y_m - ay) * dy) / np.where(length2 > 0, length2, 1.0),
+                    0.0, 1.0)
+        d = np.hypot(ax + s * dx - x_m, ay + s * dy - y_m) - half
+        return max(float(d.min()), 0.0)
+
+
+def _segments(shape: Sequence[tuple[float, float]],
+              half_m: float) -> list[tuple[float, float, float, float, float]]:
+    if len(shape) == 1:
+        return [(shape[0][0], shape[0][1], shape[0][0], shape[0][1], half_m)]
+    return [(a[0], a[1], b[0], b[1], half_m) for a, b in zip(shape, shape[1:], strict=False)]
+
+
+# -- the checks: True when the beacon is plausible ------------------------------------
+def range_plausible(b: Beacon, rsu_xy: tuple[float, float], cfg: DetectionConfig) -> bool:
+    """Its claimed position is within a radio's plausible range of the RSU."""
+    return _dist(b.pos_x_m, b.pos_y_m, *rsu_xy) <= cfg.max_range_m
+
+
+def on_map(b: Beacon, road: RoadMap, cfg: DetectionConfig) -> bool:
+    """Its claimed position is on a road of the junction's map, or beyond the map."""
+    if not road.covers(b.pos_x_m, b.pos_y_m):
+        return True
+    return road.off_road_m(b.pos_x_m, b.pos_y_m) <= cfg.max_off_road_m
+
+
+def speed_plausible(b: Beacon, cfg: DetectionConfig) -> bool:
+    """Its claimed speed is one a vehicle can have."""
+    return abs(b.speed_mps) <= cfg.max_speed_mps
+
+
+def _dt_s(b: Beacon, ref: Beacon) -> float:
+    return (b.send_t_ns - ref.send_t_ns) / 1e9
+
+
+def position_consistent(b: Beacon, ref: Beacon, cfg: DetectionConfig) -> bool:
+    """It moved no further since `ref` than the highest plausible speed takes it."""
+    moved_m = _dist(b.pos_x_m, b.pos_y_m, ref.pos_x_m, ref.pos_y_m)
+    return moved_m <= cfg.max_speed_mps * _dt_s(b, ref)
+
+
+def speed_consistent(b: Beacon, ref: Beacon, cfg: DetectionConfig) -> bool:
+    """Its speed changed since `ref` by no more than plausible acceleration or braking."""
+    dv, dt = b.speed_mps - ref.speed_mps, _dt_s(b, ref)
+    limit = cfg.max_accel_mps2 * dt if dv >= 0 else cfg.max_decel_mps2 * dt
+    return abs(dv) <= limit + _ROUNDING_MPS
+
+
+def position_speed_consistent(b: Beacon, ref: Beacon, cfg: DetectionConfig) -> bool:
+    """The distance it moved since `ref` is what its claimed speeds cover, within the
+    tolerance: between the lower speed's distance and the higher's (as straight lines:
+    a turn covers a little less)."""
+    moved_m = _dist(b.pos_x_m, b.pos_y_m, ref.pos_x_m, ref.pos_y_m)
+    dt = _dt_s(b, ref)
+    low, high = sorted((abs(b.speed_mps), abs(ref.speed_mps)))
+    tol = cfg.position_speed_tolerance_m
+    return low * dt - tol <= moved_m <= high * dt + tol
+
+
+def position_heading_consistent(b: Beacon, ref: Beacon, cfg: DetectionConfig) -> bool:
+    """Its heading points no more than the highest plausible change away from the way it
+    moved since `ref` (not judged when it hardly moved: below 1 m or 1 m/s, F2MD's)."""
+    dx, dy = b.pos_x_m - ref.pos_x_m, b.pos_y_m - ref.pos_y_m
+    if math.hypot(dx, dy) < 1.0 or abs(b.speed_mps) < 1.0:
+        return True
+    moved_deg = math.degrees(math.atan2(dx, dy))
+    delta = abs(moved_deg - b.heading_deg) % 360.0
+    return min(delta, 360.0 - delta) <= cfg.max_heading_change_deg
+
+
+def frequency_plausible(b: Beacon, others_t_ns: Sequence[int], cfg: DetectionConfig) -> bool:
+    """No other beacon of its sender was generated closer to it than the beacon interval
+    allows (`others_t_ns`: their generation times)."""
+    least_ns = s_to_ns(cfg.min_beacon_interval_s)
+    return all(abs(b.send_t_ns - t) >= least_ns for t in others_t_ns)
+
+
+def appeared_plausibly(b: Beacon, rsu_xy: tuple[float, float], cfg: DetectionConfig) -> bool:
+    """A sender's first beacon: it was not first heard where it should have been heard
+    before (inside the sudden-appearance radius)."""
+    return _dist(b.pos_x_m, b.pos_y_m, *rsu_xy) >= cfg.sudden_appearance_m
+
+
+def moved_to(other: Beacon, t_ns: int) -> tuple[float, float]:
+    """Where a beacon's sender is at t_ns, had it gone on at its speed and heading."""
+    ex, ey = _direction(other.heading_deg)
+    dt = (t_ns - other.send_t_ns) / 1e9
+    return other.pos_x_m + ex * other.speed_mps * dt, other.pos_y_m + ey * other.speed_mps * dt
+
+
+def overlaps(b: Beacon, other: Beacon, cfg: DetectionConfig) -> bool:
+    """The two senders' footprints overlap by more than the allowed share (the other's
+    moved on to b's time)."""
+    ox, oy = moved_to(other, b.send_t_ns)
+    mine = footprint(b.pos_x_m, b.pos_y_m, b.heading_deg, b.length_m, cfg.vehicle_width_m)
+    theirs = footprint(ox, oy, other.heading_deg, other.length_m, cfg.vehicle_width_m)
+    return overlap_share(mine, theirs) > cfg.overlap_share
+
+
+# -- the detector ---------------------------------------------------------------------
+@dataclass
+class _Sender:
+    history: deque[Beacon] = field(default_factory=deque)  # by generation time
+    beacons: int = 0  # checked
+    failed: int = 0  # of those, failed a check
+
+
+@dataclass
+class Verdicts:
+    """What one step's checks concluded: events for the record, in order."""
+
+    events: list[dict[str, object]] = field(default_factory=list)
+
+
+class Detector:
+    """Runs the configured checks on each beacon the ITC received and keeps who is
+    flagged. Events (for the record, docs/detection.md): `heard` (a sender's first beacon
+    checked), `flagged` (with the checks its beacon failed), `cleared` (its hold ran out),
+    `lost` (unheard for max_consistency_dt_s; with how many of its beacons were checked
+    and failed)."""
+
+    def __init__(self, cfg: DetectionConfig, jmap: JunctionMap) -> None:
+        self.cfg = cfg
+        self.rsu_xy = (jmap.center_x_m, jmap.center_y_m)
+        self.road = RoadMap(jmap)
+        self._on = frozenset(cfg.checks)
+        self._senders: dict[str, _Sender] = {}
+        self._last_heard_ns: dict[str, int] = {}  # every sender ever heard
+        self._flagged_until: dict[str, int] = {}
+        self._since_ns: int | None = None  # when it began to listen
+        self._hold_ns = s_to_ns(cfg.flag_hold_s)
+        self._ref_ns = s_to_ns(cfg.consistency_dt_s)
+        self._keep_ns = s_to_ns(cfg.max_consistency_dt_s)
+        self._sa_ns = s_to_ns(cfg.sudden_appearance_s)
+        self._overlap_ns = s_to_ns(cfg.overlap_max_dt_s)
+
+    @property
+    def flagged(self) -> frozenset[str]:
+        return frozenset(self._flagged_until)
+
+    def check(self, t_ns: int, beacons: Sequence[Beacon]) -> Verdicts:
+        """Check the beacons received at t_ns (in arrival order) and update the flags."""
+        if self._since_ns is None:
+            self._since_ns = t_ns
+        out = Verdicts()
+        grid = _Grid(s.history[-1] for s in self._senders.values() if s.history)
+        for b in beacons:
+            failed = self._check_one(t_ns, b, grid, out)
+            if failed:
+                self._flag(t_ns, b.sender_id, failed, out)
+        self._expire(t_ns, out)
+        return out
+
+    def _check_one(self, t_ns: int, b: Beacon, grid: _Grid, out: Verdicts) -> list[str]:
+        """The checks b failed; none for a copy of one already checked."""
+        sender = self._senders.get(b.sender_id)
+        if sender is None:
+            sender = self._senders[b.sender_id] = _Sender()
+            out.events.append({"event": "heard", "sender": b.sender_id, "t_ns": t_ns})
+        if any(h.seq == b.seq for h in sender.history):
+            return []
+        failed = self._failed(t_ns, b, sender, grid)
+        self._last_heard_ns[b.sender_id] = t_ns
+        _insert(sender.history, b)
+        grid.add(b)
+        sender.beacons += 1
+        sender.failed += bool(failed)
+        return failed
+
+    def _failed(self, t_ns: int, b: Beacon, sender: _Sender, grid: _Grid) -> list[str]:
+        on, cfg = self._on, self.cfg
+        failed = []
+        if "range" in on and not range_plausible(b, self.rsu_xy, cfg):
+            failed.append("range")
+        if "off_map" in on and not on_map(b, self.road, cfg):
+            failed.append("off_map")
+        if "speed" in on and not speed_plausible(b, cfg):
+            failed.append("speed")
+        ref = self._reference(sender, b)
+        if ref is not None:
+            for name, check in (("position_consistency", position_consistent),
+                                ("speed_consistency", speed_consistent),
+                                ("position_speed", position_speed_consistent),
+                                ("position_heading", position_heading_consistent)):
+                if name in on and not check(b, ref, cfg):
+                    failed.append(name)
+        if "beacon_frequency" in on and not frequency_plausible(
+                b, [h.send_t_ns for h in sender.history], cfg):
+            failed.append("beacon_frequency")
+        if "sudden_appearance" in on and self._appears(t_ns, b) and not appeared_plausibly(
+                b, self.rsu_xy, cfg):
+            failed.append("sudden_appearance")
+        if "overlap" in on and any(
+                overlaps(b, other, cfg) for other in grid.near(b)
+                if other.sender_id != b.sender_id
+                and abs(other.send_t_ns - b.send_t_ns) <= self._overlap_ns):
+            failed.append("overlap")
+        return failed
+
+    def _reference(self, sender: _Sender, b: Beacon) -> Beacon | None:
+        """The sender's newest beacon generated consistency_dt_s or more before b, if it is
+        not older than max_consistency_dt_s."""
+        for h in reversed(sender.history):
+            dt = b.send_t_ns - h.send_t_ns
+            if dt >= self._ref_ns:
+                return h if dt <= self._keep_ns else None
+        return None
+
+    def _appears(self, t_ns: int, b: Beacon) -> bool:
+        """Whether b is its sender's first beacon in sudden_appearance_s, after the ITC
+        listened that long."""
+        assert self._since_ns is not None
+        last = self._last_heard_ns.get(b.sender_id)
+        return t_ns - self._since_ns >= self._sa_ns and (last is None
+                                                         or t_ns - last > self._sa_ns)
+
+    def _flag(self, t_ns: int, vid: str, failed: list[str], out: Verdicts) -> None:
+        if vid not in self._flagged_until:
+            out.events.append({"event": "flagged", "sender": vid, "t_ns": t_ns,
+                               "checks": failed})
+        self._flagged_until[vid] = t_ns + self._hold_ns
+
+    def _expire(self, t_ns: int, out: Verdicts) -> None:
+        for vid in [v for v, until in self._flagged_until.items() if until < t_ns]:
+            del self._flagged_until[vid]
+            out.events.append({"event": "cleared", "sender": vid, "t_ns": t_ns})
+        for vid in [v for v, s in self._senders.items()
+                    if t_ns - self._last_heard_ns.get(v, t_ns) > self._keep_ns]:
+            s = self._senders.pop(vid)
+            out.events.append({"event": "lost", "sender": vid, "t_ns": t_ns,
+                               "beacons": s.beacons, "failed": s.failed})
+        for s in self._senders.values():
+            while s.history and t_ns - s.history[0].send_t_ns > self._keep_ns:
+                s.history.popleft()
+
+
+def _insert(history: deque[Beacon], b: Beacon) -> None:
+    """Into the sender's history, by generation time (a late copy goes in its place)."""
+    if not history or history[-1].send_t_ns <= b.send_t_ns:
+        history.append(b)
+        return
+    items = sorted([*history, b], key=lambda h: h.send_t_ns)
+    history.clear()
+    history.extend(items)
+
+
+class _Grid:
+    """The newest beacon of each sender by 10 m cells, to find those near one cheaply."""
+
+    CELL_M = 10.0
+    REACH = 3  # cells each way: two vehicles' lengths and what one moves in overlap_max_dt_s
+
+    def __init__(self, beacons: Iterable[Beacon]) -> None:
+        self._cells: dict[tuple[int, int], dict[str, Beacon]] = {}
+        self._where: dict[str, tuple[int, int]] = {}
+        for b in beacons:
+            self.add(b)
+
+    def _cell(self, x_m: float, y_m: float) -> tuple[int, int]:
+        return math.floor(x_m / self.CELL_M), math.floor(y_m / self.CELL_M)
+
+    def add(self, b: Beacon) -> None:
+        old = self._where.get(b.sender_id)
+        if old is not None:
+            if self._cells[old][b.sender_id].send_t_ns > b.send_t_ns:
+                return  # a late copy: the newest stays
+            del self._cells[old][b.sender_id]
+        cell = self._cell(b.pos_x_m, b.pos_y_m)
+        self._cells.setdefault(cell, {})[b.sender_id] = b
+        self._where[b.sender_id] = cell
+
+    def near(self, b: Beacon) -> list[Beacon]:
+        cx, cy = self._cell(b.pos_x_m, b.pos_y_m)
+        r = self.REACH
+        return [o for dx in range(-r, r + 1) for dy in range(-r, r + 1)
+                for o in self._cells.get((cx + dx, cy + dy), {}).values()]
