@@ -336,35 +336,48 @@ class Detector:
         return frozenset(self._flagged_until)
 
     def check(self, t_ns: int, beacons: Sequence[Beacon]) -> Verdicts:
-        """Check the beacons received at t_ns (in arrival order) and update the flags."""
+        """Check the beacons received at t_ns and update the flags. First every check of
+        one sender's own claims, then the overlaps, with the senders not flagged by then:
+        a flagged sender's claims are no evidence against another (a car driving through
+        the place a liar claims to stand is not flagged for it), and the order in which
+        beacons arrived changes nothing."""
         if self._since_ns is None:
             self._since_ns = t_ns
         out = Verdicts()
         grid = _Grid(s.history[-1] for s in self._senders.values() if s.history)
+        checked: list[tuple[Beacon, list[str]]] = []
         for b in beacons:
-            failed = self._check_one(t_ns, b, grid, out)
+            sender = self._senders.get(b.sender_id)
+            if sender is None:
+                sender = self._senders[b.sender_id] = _Sender()
+                out.events.append({"event": "heard", "sender": b.sender_id, "t_ns": t_ns})
+            if any(h.seq == b.seq for h in sender.history):
+                continue  # a copy of one already checked
+            checked.append((b, self._failed(t_ns, b, sender)))
+            self._last_heard_ns[b.sender_id] = t_ns
+            _insert(sender.history, b)
+            grid.add(b)
+        trusted = self._senders.keys() - self._flagged_until.keys() - {
+            b.sender_id for b, failed in checked if failed}
+        for b, failed in checked:
+            if "overlap" in self._on and self._overlaps(b, grid, trusted):
+                failed.append("overlap")
+            sender = self._senders[b.sender_id]
+            sender.beacons += 1
+            sender.failed += bool(failed)
             if failed:
                 self._flag(t_ns, b.sender_id, failed, out)
         self._expire(t_ns, out)
         return out
 
-    def _check_one(self, t_ns: int, b: Beacon, grid: _Grid, out: Verdicts) -> list[str]:
-        """The checks b failed; none for a copy of one already checked."""
-        sender = self._senders.get(b.sender_id)
-        if sender is None:
-            sender = self._senders[b.sender_id] = _Sender()
-            out.events.append({"event": "heard", "sender": b.sender_id, "t_ns": t_ns})
-        if any(h.seq == b.seq for h in sender.history):
-            return []
-        failed = self._failed(t_ns, b, sender, grid)
-        self._last_heard_ns[b.sender_id] = t_ns
-        _insert(sender.history, b)
-        grid.add(b)
-        sender.beacons += 1
-        sender.failed += bool(failed)
-        return failed
+    def _overlaps(self, b: Beacon, grid: _Grid, trusted: set[str]) -> bool:
+        """Whether b's footprint overlaps that of another sender not flagged."""
+        return any(overlaps(b, other, self.cfg) for other in grid.near(b)
+                   if other.sender_id != b.sender_id and other.sender_id in trusted
+                   and abs(other.send_t_ns - b.send_t_ns) <= self._overlap_ns)
 
-    def _failed(self, t_ns: int, b: Beacon, sender: _Sender, grid: _Grid) -> list[str]:
+    def _failed(self, t_ns: int, b: Beacon, sender: _Sender) -> list[str]:
+        """The checks of its own claims that b failed (all but the overlap)."""
         on, cfg = self._on, self.cfg
         failed = []
         if "range" in on and not range_plausible(b, self.rsu_xy, cfg):
@@ -387,11 +400,6 @@ class Detector:
         if "sudden_appearance" in on and self._appears(t_ns, b) and not appeared_plausibly(
                 b, self.rsu_xy, cfg):
             failed.append("sudden_appearance")
-        if "overlap" in on and any(
-                overlaps(b, other, cfg) for other in grid.near(b)
-                if other.sender_id != b.sender_id
-                and abs(other.send_t_ns - b.send_t_ns) <= self._overlap_ns):
-            failed.append("overlap")
         return failed
 
     def _reference(self, sender: _Sender, b: Beacon) -> Beacon | None:

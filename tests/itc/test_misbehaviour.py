@@ -233,6 +233,26 @@ def test_ghosts_on_a_queue_are_flagged_by_overlap() -> None:
     assert det.flagged == {"a~1"}
 
 
+@pytest.mark.parametrize("order", [1, -1])
+def test_an_overlap_flags_both_whatever_the_order_of_arrival(order: int) -> None:
+    det = detector(checks=("overlap",))
+    pair = [beacon(0, 50.0, speed_mps=0.0, sender="a", seq=0),
+            beacon(0, 51.0, speed_mps=0.0, sender="b", seq=0)]
+    det.check(0, pair[::order])
+    assert det.flagged == {"a", "b"}
+
+
+def test_a_car_on_the_place_a_flagged_liar_claims_is_not_flagged() -> None:
+    """A const_pos liar, flagged, claims to stand at y = 50 m; a car drives through."""
+    det = detector(checks=("speed", "overlap"))
+    det.check(0, [beacon(0, 50.0, speed_mps=45.0, sender="liar", seq=0)])  # too fast
+    assert det.flagged == {"liar"}
+    for k in range(1, 12):
+        det.check(k * STEP, [beacon(k / 10, 50.0, speed_mps=45.0, sender="liar", seq=k),
+                             beacon(k / 10, 55.0 - k, speed_mps=10.0, sender="car", seq=k)])
+    assert det.flagged == {"liar"}
+
+
 def test_the_checks_that_run_are_configured() -> None:
     det = detector(checks=("speed",))
     drive(det, range(0, 20), {k: {"y_m": 150.0} for k in range(10, 20)})
