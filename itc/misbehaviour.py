@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Annotated, Literal, get_args
 
@@ -190,15 +190,19 @@ class RoadMap:
 
     def off_road_m(self, x_m: float, y_m: float) -> float:
         """How far outside the nearest lane's edges a point is (0 on a lane)."""
-        if not len(self._seg):
-            return 0.0
+        return float(self.off_road_many(np.array([x_m]), np.array([y_m]))[0])
+
+    def off_road_many(self, x_m: np.ndarray, y_m: np.ndarray) -> np.ndarray:
+        """off_road_m of many points at once."""
+        if not len(self._seg) or not len(x_m):
+            return np.zeros(len(x_m))
         ax, ay, bx, by, half = (self._seg[:, i] for i in range(5))
         dx, dy = bx - ax, by - ay
-        length2 = dx * dx + dy * dy
-        s = np.clip(((x_m - ax) * dx + (y_m - ay) * dy) / np.where(length2 > 0, length2, 1.0),
-                    0.0, 1.0)
-        d = np.hypot(ax + s * dx - x_m, ay + s * dy - y_m) - half
-        return max(float(d.min()), 0.0)
+        length2 = np.where(dx * dx + dy * dy > 0, dx * dx + dy * dy, 1.0)
+        px, py = x_m[:, None], y_m[:, None]
+        s = np.clip(((px - ax) * dx + (py - ay) * dy) / length2, 0.0, 1.0)
+        d = np.hypot(ax + s * dx - px, ay + s * dy - py) - half
+        return np.maximum(d.min(axis=1), 0.0)
 
 
 def _segments(shape: Sequence[tuple[float, float]],
@@ -214,11 +218,15 @@ def range_plausible(b: Beacon, rsu_xy: tuple[float, float], cfg: DetectionConfig
     return _dist(b.pos_x_m, b.pos_y_m, *rsu_xy) <= cfg.max_range_m
 
 
-def on_map(b: Beacon, road: RoadMap, cfg: DetectionConfig) -> bool:
-    """Its claimed position is on a road of the junction's map, or beyond the map."""
+def on_map(b: Beacon, road: RoadMap, cfg: DetectionConfig,
+           off_road_m: float | None = None) -> bool:
+    """Its claimed position is on a road of the junction's map, or beyond the map
+    (`off_road_m`: road.off_road_m of its position, if known already)."""
     if not road.covers(b.pos_x_m, b.pos_y_m):
         return True
-    return road.off_road_m(b.pos_x_m, b.pos_y_m) <= cfg.max_off_road_m
+    if off_road_m is None:
+        off_road_m = road.off_road_m(b.pos_x_m, b.pos_y_m)
+    return off_road_m <= cfg.max_off_road_m
 
 
 def speed_plausible(b: Beacon, cfg: DetectionConfig) -> bool:
@@ -285,10 +293,24 @@ def moved_to(other: Beacon, t_ns: int) -> tuple[float, float]:
     return other.pos_x_m + ex * other.speed_mps * dt, other.pos_y_m + ey * other.speed_mps * dt
 
 
+def _circles_meet(x1: float, y1: float, h1: float, l1: float, x2: float, y2: float,
+                  h2: float, l2: float, width_m: float) -> bool:
+    """Whether the circles around two footprints meet (if not, they cannot overlap)."""
+    e1, n1 = _direction(h1)
+    e2, n2 = _direction(h2)
+    c1 = (x1 - e1 * l1 / 2, y1 - n1 * l1 / 2)
+    c2 = (x2 - e2 * l2 / 2, y2 - n2 * l2 / 2)
+    reach = math.hypot(l1 / 2, width_m / 2) + math.hypot(l2 / 2, width_m / 2)
+    return _dist(*c1, *c2) < reach
+
+
 def overlaps(b: Beacon, other: Beacon, cfg: DetectionConfig) -> bool:
     """The two senders' footprints overlap by more than the allowed share (the other's
     moved on to b's time)."""
     ox, oy = moved_to(other, b.send_t_ns)
+    if not _circles_meet(b.pos_x_m, b.pos_y_m, b.heading_deg, b.length_m, ox, oy,
+                         other.heading_deg, other.length_m, cfg.vehicle_width_m):
+        return False  # the cheap test first: most pairs are far apart
     mine = footprint(b.pos_x_m, b.pos_y_m, b.heading_deg, b.length_m, cfg.vehicle_width_m)
     theirs = footprint(ox, oy, other.heading_deg, other.length_m, cfg.vehicle_width_m)
     return overlap_share(mine, theirs) > cfg.overlap_share
@@ -298,6 +320,7 @@ def overlaps(b: Beacon, other: Beacon, cfg: DetectionConfig) -> bool:
 @dataclass
 class _Sender:
     history: deque[Beacon] = field(default_factory=deque)  # by generation time
+    seqs: set[int] = field(default_factory=set)  # the sequence numbers in the history
     beacons: int = 0  # checked
     failed: int = 0  # of those, failed a check
 
@@ -330,6 +353,7 @@ class Detector:
         self._keep_ns = s_to_ns(cfg.max_consistency_dt_s)
         self._sa_ns = s_to_ns(cfg.sudden_appearance_s)
         self._overlap_ns = s_to_ns(cfg.overlap_max_dt_s)
+        self._interval_ns = s_to_ns(cfg.min_beacon_interval_s)
 
     @property
     def flagged(self) -> frozenset[str]:
@@ -344,23 +368,27 @@ class Detector:
         if self._since_ns is None:
             self._since_ns = t_ns
         out = Verdicts()
-        grid = _Grid(s.history[-1] for s in self._senders.values() if s.history)
         checked: list[tuple[Beacon, list[str]]] = []
-        for b in beacons:
+        off_road = self.road.off_road_many(np.array([b.pos_x_m for b in beacons]),
+                                           np.array([b.pos_y_m for b in beacons])) \
+            if "off_map" in self._on else np.zeros(len(beacons))
+        for b, off_road_m in zip(beacons, off_road.tolist(), strict=True):
             sender = self._senders.get(b.sender_id)
             if sender is None:
                 sender = self._senders[b.sender_id] = _Sender()
                 out.events.append({"event": "heard", "sender": b.sender_id, "t_ns": t_ns})
-            if any(h.seq == b.seq for h in sender.history):
+            if b.seq in sender.seqs:
                 continue  # a copy of one already checked
-            checked.append((b, self._failed(t_ns, b, sender)))
+            checked.append((b, self._failed(t_ns, b, sender, off_road_m)))
             self._last_heard_ns[b.sender_id] = t_ns
             _insert(sender.history, b)
-            grid.add(b)
+            sender.seqs.add(b.seq)
         trusted = self._senders.keys() - self._flagged_until.keys() - {
             b.sender_id for b, failed in checked if failed}
+        near = self._near_pairs([b for b, _ in checked]) if "overlap" in self._on else {}
         for b, failed in checked:
-            if "overlap" in self._on and self._overlaps(b, grid, trusted):
+            if any(other.sender_id in trusted and overlaps(b, other, self.cfg)
+                   for other in near.get(id(b), ())):
                 failed.append("overlap")
             sender = self._senders[b.sender_id]
             sender.beacons += 1
@@ -370,19 +398,37 @@ class Detector:
         self._expire(t_ns, out)
         return out
 
-    def _overlaps(self, b: Beacon, grid: _Grid, trusted: set[str]) -> bool:
-        """Whether b's footprint overlaps that of another sender not flagged."""
-        return any(overlaps(b, other, self.cfg) for other in grid.near(b)
-                   if other.sender_id != b.sender_id and other.sender_id in trusted
-                   and abs(other.send_t_ns - b.send_t_ns) <= self._overlap_ns)
+    def _near_pairs(self, new: list[Beacon]) -> dict[int, list[Beacon]]:
+        """For each new beacon (by id()), the newest beacons of other senders close enough
+        in time and space that their footprints might overlap: within their lengths, a
+        width and what the other moves meanwhile (a cheap test on all pairs at once, before
+        the footprints' on the few)."""
+        others = [s.history[-1] for s in self._senders.values() if s.history]
+        if not new or len(others) < 2:
+            return {}
+        ox, oy, ol, ov, ot = (np.array(col, dtype=float) for col in zip(
+            *((o.pos_x_m, o.pos_y_m, o.length_m, abs(o.speed_mps), o.send_t_ns)
+              for o in others), strict=True))
+        bx, by, bl, bt = (np.array(col, dtype=float)[:, None] for col in zip(
+            *((b.pos_x_m, b.pos_y_m, b.length_m, b.send_t_ns) for b in new), strict=True))
+        dt_s = np.abs(ot - bt) / 1e9
+        reach = bl + ol + self.cfg.vehicle_width_m + ov * dt_s
+        close = ((np.abs(ox - bx) <= reach) & (np.abs(oy - by) <= reach)
+                 & (dt_s <= self.cfg.overlap_max_dt_s))
+        out: dict[int, list[Beacon]] = {}
+        for i, j in zip(*np.nonzero(close), strict=True):
+            b, other = new[i], others[j]
+            if other.sender_id != b.sender_id:
+                out.setdefault(id(b), []).append(other)
+        return out
 
-    def _failed(self, t_ns: int, b: Beacon, sender: _Sender) -> list[str]:
+    def _failed(self, t_ns: int, b: Beacon, sender: _Sender, off_road_m: float) -> list[str]:
         """The checks of its own claims that b failed (all but the overlap)."""
         on, cfg = self._on, self.cfg
         failed = []
         if "range" in on and not range_plausible(b, self.rsu_xy, cfg):
             failed.append("range")
-        if "off_map" in on and not on_map(b, self.road, cfg):
+        if "off_map" in on and not on_map(b, self.road, cfg, off_road_m):
             failed.append("off_map")
         if "speed" in on and not speed_plausible(b, cfg):
             failed.append("speed")
@@ -395,12 +441,22 @@ class Detector:
                 if name in on and not check(b, ref, cfg):
                     failed.append(name)
         if "beacon_frequency" in on and not frequency_plausible(
-                b, [h.send_t_ns for h in sender.history], cfg):
+                b, self._near_in_time(sender, b), cfg):
             failed.append("beacon_frequency")
         if "sudden_appearance" in on and self._appears(t_ns, b) and not appeared_plausibly(
                 b, self.rsu_xy, cfg):
             failed.append("sudden_appearance")
         return failed
+
+    def _near_in_time(self, sender: _Sender, b: Beacon) -> list[int]:
+        """The generation times of its sender's beacons within the beacon interval of b's
+        (the history is in order of generation time: from its newest back)."""
+        out = []
+        for h in reversed(sender.history):
+            if h.send_t_ns < b.send_t_ns - self._interval_ns:
+                break
+            out.append(h.send_t_ns)
+        return out
 
     def _reference(self, sender: _Sender, b: Beacon) -> Beacon | None:
         """The sender's newest beacon generated consistency_dt_s or more before b, if it is
@@ -436,7 +492,7 @@ class Detector:
                                "beacons": s.beacons, "failed": s.failed})
         for s in self._senders.values():
             while s.history and t_ns - s.history[0].send_t_ns > self._keep_ns:
-                s.history.popleft()
+                s.seqs.discard(s.history.popleft().seq)
 
 
 def _insert(history: deque[Beacon], b: Beacon) -> None:
@@ -447,35 +503,3 @@ def _insert(history: deque[Beacon], b: Beacon) -> None:
     items = sorted([*history, b], key=lambda h: h.send_t_ns)
     history.clear()
     history.extend(items)
-
-
-class _Grid:
-    """The newest beacon of each sender by 10 m cells, to find those near one cheaply."""
-
-    CELL_M = 10.0
-    REACH = 3  # cells each way: two vehicles' lengths and what one moves in overlap_max_dt_s
-
-    def __init__(self, beacons: Iterable[Beacon]) -> None:
-        self._cells: dict[tuple[int, int], dict[str, Beacon]] = {}
-        self._where: dict[str, tuple[int, int]] = {}
-        for b in beacons:
-            self.add(b)
-
-    def _cell(self, x_m: float, y_m: float) -> tuple[int, int]:
-        return math.floor(x_m / self.CELL_M), math.floor(y_m / self.CELL_M)
-
-    def add(self, b: Beacon) -> None:
-        old = self._where.get(b.sender_id)
-        if old is not None:
-            if self._cells[old][b.sender_id].send_t_ns > b.send_t_ns:
-                return  # a late copy: the newest stays
-            del self._cells[old][b.sender_id]
-        cell = self._cell(b.pos_x_m, b.pos_y_m)
-        self._cells.setdefault(cell, {})[b.sender_id] = b
-        self._where[b.sender_id] = cell
-
-    def near(self, b: Beacon) -> list[Beacon]:
-        cx, cy = self._cell(b.pos_x_m, b.pos_y_m)
-        r = self.REACH
-        return [o for dx in range(-r, r + 1) for dy in range(-r, r + 1)
-                for o in self._cells.get((cx + dx, cy + dy), {}).values()]
