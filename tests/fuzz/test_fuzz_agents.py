@@ -21,11 +21,13 @@ from agents.vehicle import VehicleAgentConfig
 from comms import wire
 from comms.agent import StepInput, StepOutput
 from comms.frames import Frame
+from comms.junction_map import MapLane
 from comms.security import policy as p
 from comms.security.authority import Authority
 from comms.security.layer import SecurityLayer
 from comms.security.policy import SecurityConfig
 from itc.config import ItcConfig
+from itc.misbehaviour import DetectionConfig
 from sim.controllers import VehicleContext, controller_names, controller_spec
 from tests import factories as f
 from tests.fuzz import cases
@@ -246,3 +248,40 @@ def test_every_controllers_hosts_take_any_decodable_frame(controller: str, seed:
                 raise AssertionError(f"{controller} host {host.name} at step {k} on "
                                      f"{deliveries!r}: {exc!r}") from exc
     cases.count("test_every_controllers_hosts_take_any_decodable_frame", fed)
+
+
+_LANED_JMAP = msgspec.structs.replace(JMAP, lanes=tuple(
+    MapLane(lane_id=f"{a.edge_id}_0", width_m=3.2, shape=(
+        (200 * math.sin(math.radians(a.heading_deg + 180)),
+         200 * math.cos(math.radians(a.heading_deg + 180))), (0.0, 0.0)))
+    for a in JMAP.approaches))
+
+
+@pytest.mark.parametrize("controller", ["etlsa", "vtl-ev"])
+@pytest.mark.parametrize("mode", ["record", "ignore", "obstacle"])
+@fast(10)
+@given(seed=SEED)
+def test_an_itc_with_misbehaviour_detection_takes_any_decodable_frame(
+        controller: str, mode: str, seed: int) -> None:
+    """Its checks run on beacons that say anything (numbers at the domain's edges, copies,
+    floods): nothing crashes, and every verdict it records names a sender."""
+    rng = random.Random(seed)
+    cfg = ItcConfig(detection=DetectionConfig(mode=mode))  # type: ignore[arg-type]
+    itc = controller_spec(controller).itc_agent(_LANED_JMAP, cfg, STEP, f.FLEET)
+    fed = 0
+    for k in range(150):
+        t = k * STEP
+        inbox = tuple(random_frame(rng) if rng.random() < 0.3 else plausible_frame(rng, t, k)
+                      for _ in range(rng.randrange(8)))
+        inbox += inbox[:rng.randrange(2)]  # a copy
+        fed += len(inbox)
+        try:
+            out = itc.step(StepInput(k, t, None, inbox))
+            _goes_out(out)
+        except Exception as exc:
+            raise AssertionError(f"{controller}/{mode} at step {k} on {inbox!r}: "
+                                 f"{exc!r}") from exc
+        for entry in out.logs:
+            if entry.topic == "detection" and entry.data["event"] != "on":
+                assert isinstance(entry.data["sender"], str)
+    cases.count("test_an_itc_with_misbehaviour_detection_takes_any_decodable_frame", fed)
