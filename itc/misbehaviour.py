@@ -347,7 +347,9 @@ class Detector:
         self._senders: dict[str, _Sender] = {}
         self._last_heard_ns: dict[str, int] = {}  # every sender ever heard
         self._flagged_until: dict[str, int] = {}
-        self._since_ns: int | None = None  # when it began to listen
+        # Since when it has heard beacons in every step: None after a step without any
+        # (its start, a restart, its radio out, an empty junction)
+        self._since_ns: int | None = None
         self._hold_ns = s_to_ns(cfg.flag_hold_s)
         self._ref_ns = s_to_ns(cfg.consistency_dt_s)
         self._keep_ns = s_to_ns(cfg.max_consistency_dt_s)
@@ -365,7 +367,9 @@ class Detector:
         a flagged sender's claims are no evidence against another (a car driving through
         the place a liar claims to stand is not flagged for it), and the order in which
         beacons arrived changes nothing."""
-        if self._since_ns is None:
+        if not beacons:
+            self._since_ns = None
+        elif self._since_ns is None:
             self._since_ns = t_ns
         out = Verdicts()
         checked: list[tuple[Beacon, list[str]]] = []
@@ -470,7 +474,8 @@ class Detector:
     def _appears(self, t_ns: int, b: Beacon) -> bool:
         """Whether b is its sender's first beacon in sudden_appearance_s, after the ITC
         listened that long."""
-        assert self._since_ns is not None
+        if self._since_ns is None:
+            return False
         last = self._last_heard_ns.get(b.sender_id)
         return t_ns - self._since_ns >= self._sa_ns and (last is None
                                                          or t_ns - last > self._sa_ns)

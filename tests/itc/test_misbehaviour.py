@@ -224,6 +224,21 @@ def test_sudden_appearance_only_after_listening_and_only_for_a_first_beacon() ->
     assert det.flagged == {"v2"}
 
 
+def test_no_sudden_appearance_right_after_the_itc_heard_nothing() -> None:
+    """After a step without any beacon (its radio out, say) it has not been listening: a
+    car it did not hear meanwhile may well be near."""
+    det = detector()
+    for k in range(30):
+        det.check(k * STEP, [beacon(k / 10, 300.0, speed_mps=0.0, sender="far", seq=k)])
+    det.check(30 * STEP, [])  # heard nothing
+    det.check(31 * STEP, [beacon(3.1, 100.0, sender="v2", seq=0)])
+    assert det.flagged == frozenset()
+    for k in range(32, 53):
+        det.check(k * STEP, [beacon(k / 10, 300.0, speed_mps=0.0, sender="far", seq=k)])
+    det.check(53 * STEP, [beacon(5.3, 100.0, sender="v3", seq=0)])  # 2.1 s heard again
+    assert det.flagged == {"v3"}
+
+
 def test_ghosts_on_a_queue_are_flagged_by_overlap() -> None:
     """A Sybil's ghost claims the place of a real car of a queue."""
     det = detector(checks=("overlap",))
