@@ -33,8 +33,17 @@ recomputed from its log are the same by construction. Definitions:
 - platoons (vtl-ev): platoons that reached the junction or dissolved as a unit (not
   those that merged into another), with their mean and largest size; fail-safe stops:
   a vehicle without a valid reservation halted before the stop line (once per episode).
+- demand (per segment): the pcu due to depart in it (entered or not) per inbound lane
+  per hour, the demand the seed's Poisson draw really made (null without the run's end).
+- backlog: vehicles due to depart that have not crossed the stop line (in the network
+  on an approach, or still waiting to enter), sampled with the queue. Per segment,
+  `backlog_growth_veh_ln_h`: how fast it grew over the segment's second half (its mean
+  over the 10 s before the end less that over the 10 s before the middle), vehicles per
+  inbound lane per hour: about 0 where the demand is served, demand less throughput
+  where it is not (docs/metrics.md, capacity).
 - throughput: pcu crossing the stop line per inbound lane per hour of the
-  segment. Crossings, collisions and frames are assigned to the segment of
+  segment (`throughput_2nd_half_pcu_ln_h`: of its second half only, where a step of a
+  saturation test has settled). Crossings, collisions and frames are assigned to the segment of
   their time; those after the profile's end (the drain) count for the whole
   run only. Whole-run throughput is over the profile's duration.
 - a log that stops early (the run was interrupted, or its file cut off): each figure
@@ -59,6 +68,7 @@ from logs.safety import Safety
 
 HALT_SPEED_MPS = 0.1  # SUMO's waiting-time threshold
 QUEUE_SAMPLE_NS = NS_PER_S  # the queue is sampled once per simulated second
+BACKLOG_WINDOW_S = 10.0  # the backlog's growth compares its means over this long
 
 SUMMARY_KEYS = (
     "sim_time_s", "departed", "arrived", "mean_wait_s_ev", "mean_wait_s_nonev",
@@ -89,6 +99,9 @@ class _Bucket:
     entering_samples: list[int] = field(default_factory=list)
     halting_samples: list[int] = field(default_factory=list)
     crossed_pcu: float = 0.0
+    crossed_at: list[tuple[float, float]] = field(default_factory=list)  # (t s, pcu)
+    demand_pcu: float = 0.0  # pcu due to depart in the bucket's time, entered or not
+    backlog_samples: list[tuple[float, int]] = field(default_factory=list)  # (t s, vehicles)
     collisions: int = 0
     frames_sent: int = 0
     frames_delivered: int = 0
@@ -116,6 +129,27 @@ def with_config(summary: dict, config: dict) -> dict:
 
 def _mean(values: list[float] | list[int]) -> float | None:
     return sum(values) / len(values) if values else None
+
+
+def _per_lane_h(pcu: float, lanes: int, window_s: float) -> float | None:
+    """pcu per lane per hour over `window_s`; None over no time."""
+    return pcu * 3600.0 / (lanes * window_s) if lanes > 0 and window_s > 0 else None
+
+
+def _growth_per_lane_h(samples: list[tuple[float, int]], half_s: float, end_s: float,
+                       lanes: int) -> float | None:
+    """How fast the backlog grew from a segment's middle to its end, vehicles per lane per
+    hour: its mean over the BACKLOG_WINDOW_S before the end less its mean over the same
+    time before the middle, over half the segment. Both windows sit at the same place in
+    any cycle that divides the half (a fixed-time light's), so a queue that only rises and
+    falls with the cycle does not count as growth. None where a window has no sample
+    (a segment the log covers only in part)."""
+    late = [v for t, v in samples if end_s - BACKLOG_WINDOW_S <= t < end_s]
+    early = [v for t, v in samples if half_s - BACKLOG_WINDOW_S <= t < half_s]
+    if not late or not early or lanes <= 0 or end_s <= half_s:
+        return None
+    per_s = (sum(late) / len(late) - sum(early) / len(early)) / (end_s - half_s)
+    return per_s * 3600.0 / lanes
 
 
 class Metrics:
@@ -187,12 +221,13 @@ class Metrics:
             )
             for bucket in self._targets(due_ns):
                 bucket.departed += 1
+                bucket.demand_pcu += pcu
 
     def _on_GroundTruth(self, rec: r.GroundTruth, t_ns: int) -> None:
         assert self.setup is not None
         step_s = self.setup.step_ns / NS_PER_S
         crossed = 0.0
-        queue = halting = 0
+        queue = halting = approaching = 0
         zone = self.setup.zone_radius_m
         losses = rec.time_loss_s
         if losses:
@@ -211,6 +246,7 @@ class Metrics:
                 vehicle.wait_s += step_s
             if dist >= 0:
                 vehicle.approaching = True
+                approaching += 1
                 if dist <= zone:
                     queue += 1
                     halting += speed < HALT_SPEED_MPS
@@ -220,6 +256,8 @@ class Metrics:
         targets = self._targets(t_ns)
         for bucket in targets:
             bucket.crossed_pcu += crossed
+            if crossed:
+                bucket.crossed_at.append((t_ns / NS_PER_S, crossed))
         self._waiting_to_enter = rec.waiting_to_enter
         if t_ns % QUEUE_SAMPLE_NS == 0:
             for bucket in targets:
@@ -227,6 +265,8 @@ class Metrics:
                 bucket.halting_samples.append(halting)
                 if rec.waiting_to_enter is not None:
                     bucket.entering_samples.append(rec.waiting_to_enter)
+                    bucket.backlog_samples.append(
+                        (t_ns / NS_PER_S, approaching + rec.waiting_to_enter))
 
     def _on_Arrived(self, rec: r.Arrived, t_ns: int) -> None:
         for bucket in self._targets(t_ns):
@@ -294,10 +334,14 @@ class Metrics:
 
     def _on_NotEntered(self, rec: r.NotEntered, t_ns: int) -> None:
         self._not_entered = rec
+        assert self.setup is not None
         for is_ev, waited_s in zip((t == "ev" for t in rec.station_type), rec.waited_s,
                                    strict=True):
+            # RunSetup.pcu_by_type is keyed by the built-in type ids, "car" and "ev"
+            pcu = self.setup.pcu_by_type.get("ev" if is_ev else "car", 1.0)
             for bucket in self._targets(t_ns - s_to_ns(waited_s)):  # when it was due
                 bucket.never_entered += 1
+                bucket.demand_pcu += pcu
                 (bucket.totals_ev if is_ev else bucket.totals_nonev).append(waited_s)
 
     def _on_Progress(self, rec: r.Progress, t_ns: int) -> None:
@@ -363,7 +407,14 @@ class Metrics:
             reached = covered_s >= start_s  # its first step is at its start
             start_s += duration_s
             seg = {"segment": i, "pcu_per_lane_h": setup.segments_pcu_per_lane_h[i]}
-            part = (self._bucket_summary(bucket, seen_s, seen_s, seg_wall) | link_segments[i]
+            half_s = start_s - duration_s / 2  # start_s is this segment's end by now
+            part = (self._bucket_summary(bucket, seen_s, seen_s, seg_wall)
+                    | {"throughput_2nd_half_pcu_ln_h": _per_lane_h(
+                        sum(pcu for t, pcu in bucket.crossed_at if t > half_s),
+                        setup.inbound_lanes, min(duration_s / 2, seen_s - duration_s / 2)),
+                       "backlog_growth_veh_ln_h": _growth_per_lane_h(
+                        bucket.backlog_samples, half_s, start_s, setup.inbound_lanes)}
+                    | link_segments[i]
                     | {k: v for k, v in safety_segments[i].items() if k != "segment"})
             if not reached:  # nothing is known of it, not zero
                 part = dict.fromkeys(part)
@@ -409,6 +460,9 @@ class Metrics:
             "mean_halting_veh": _mean(b.halting_samples),
             "mean_waiting_to_enter_veh": _mean(b.entering_samples),
             "throughput_pcu_ln_h": b.crossed_pcu / lane_hours if lane_hours > 0 else None,
+            "demand_pcu_ln_h": (b.demand_pcu / lane_hours if lane_hours > 0
+                                and self._not_entered is not None else None),
+            "mean_backlog_veh": _mean([n for _, n in b.backlog_samples]),
             "collisions": b.collisions,
             "frames_sent": b.frames_sent,
             "frames_delivered": b.frames_delivered,

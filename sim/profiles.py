@@ -2,7 +2,9 @@
 
 The paper ramps the volume 400 -> 800 -> 1600 -> 800 -> 400 pcu/lane/h; a profile
 is that ramp as a tuple of segments, so demand generation and the per-segment
-metrics share one definition of "which volume was in force at time t".
+metrics share one definition of "which volume was in force at time t". The saturation
+test's profiles (`capacity`, `capacity-short`) step a constant demand up instead, to find
+where a controller stops serving it (docs/metrics.md, capacity).
 """
 
 from __future__ import annotations
@@ -68,10 +70,26 @@ def _ramp(name: str, step_duration_s: float) -> VolumeProfile:
     return VolumeProfile(name=name, segments=segments)
 
 
+def _steps(name: str, step_s: float, volumes: tuple[float, ...]) -> VolumeProfile:
+    """Constant demand stepped up, one segment of `step_s` per volume: a saturation test."""
+    return VolumeProfile(name=name, segments=tuple(
+        Segment(duration_s=step_s, pcu_per_lane_h=v) for v in volumes))
+
+
+# The saturation test's steps. Each lasts whole cycles of the fixed-time light (70 s:
+# 2 x (30 + 3 + 2) s), so that no controller's throughput or backlog is measured over part
+# of one: 280 s, four cycles, its second half (where the backlog must not grow) two; the
+# short version 140 s. The volumes bracket the built-in junction's capacities, about
+# 500-600 pcu/lane/h for today's controllers (docs/vtl-ev.md), 100 apart.
+CAPACITY_VOLUMES = (300.0, 400.0, 500.0, 600.0, 700.0, 800.0, 900.0, 1000.0)
+
 PROFILES: dict[str, VolumeProfile] = {
     "paper": _ramp("paper", 600.0),  # 10 min per volume level, 50 min in total
     "short": _ramp("short", 60.0),  # same ramp in 5 min, for quick runs and tests
     "smoke": _ramp("smoke", 10.0),  # the ramp in 50 s: checks that a set-up works end to end
+    # Constant demand stepped up, 300 -> 1000 pcu/lane/h: 280 s a step, 37 min 20 s
+    "capacity": _steps("capacity", 280.0, CAPACITY_VOLUMES),
+    "capacity-short": _steps("capacity-short", 140.0, CAPACITY_VOLUMES),  # 140 s a step
 }
 
 

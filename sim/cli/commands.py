@@ -159,7 +159,8 @@ def _add_config_options(p: argparse.ArgumentParser) -> None:
                    help=f"traffic volume profile: {', '.join(sorted(PROFILES))} (default short: "
                         "400, 800, 1600, 800, 400 pcu/lane/h, 60 s each; paper: 600 s each; "
                         "smoke: 10 s each, a check that a set-up works, too short for "
-                        "results; "
+                        "results; capacity: the saturation test, 300-1000 pcu/lane/h stepped "
+                        "up, 280 s each (capacity-short: 140 s); "
                         "other volumes: --set 'volumes_pcu_per_lane_h=[400, 800, 1000, 800, "
                         "400]')")
     p.add_argument("--seed", type=int, metavar="N", help="run seed: demand, SUMO, channel "

@@ -1,6 +1,7 @@
 """The report of a sweep: the paper's figures (metric against traffic volume per
 controller, 95 % confidence intervals over seeds), the queue over time, and a
-markdown report with the table.
+markdown report with the table; for a saturation test (a demand stepped up), each
+controller's capacity and throughput against demand (sim.studies.capacity).
 
 Input is what `vtl sweep` wrote: results.parquet (or results.csv), one row per run
 and volume segment, and each run's run.mcap for the queue over time. A run's
@@ -418,6 +419,26 @@ def _study_sections(sweep_dir: Path, out_dir: Path, x: str | None,
     return text
 
 
+def _capacity_section(table: pd.DataFrame, series: list[str], out_dir: Path,
+                      figures: list[Path]) -> list[str]:
+    """A saturation test's capacities and its figure (added to `figures`); nothing for
+    other sweeps."""
+    from sim.studies.capacity import (
+        CAPACITY_FIGURE,
+        capacities,
+        capacity_markdown,
+        is_saturation_test,
+        plot_capacity,
+    )
+
+    if not is_saturation_test(table):
+        return []
+    verdicts = capacities(table, series, series_label)
+    plot_capacity(verdicts, out_dir / CAPACITY_FIGURE)
+    figures.append(out_dir / CAPACITY_FIGURE)
+    return capacity_markdown(verdicts)
+
+
 def make_report(sweep_dir: Path, out_dir: Path | None = None, timeseries: bool = True,
                 x: str | None = None) -> Report:
     """Figures, table.csv and report.md of the sweep in `sweep_dir` (into sweep_dir/report);
@@ -475,6 +496,7 @@ def make_report(sweep_dir: Path, out_dir: Path | None = None, timeseries: bool =
             text += [f"In it up to where their run.mcap ends (cut off, or unreadable past "
                      f"there): "
                      f"{', '.join(queue.cut_off)}.", ""]
+    text += _capacity_section(table, series, out_dir, figures)
     text += [f"![{p.stem}]({p.name})" for p in figures] + [""]
     text += _study_sections(sweep_dir, out_dir, x, figures)
     markdown = out_dir / REPORT_FILE

@@ -189,3 +189,52 @@ def test_a_vehicle_that_never_entered_counts_in_the_segment_it_was_due_in() -> N
     assert s["segments"][0]["mean_total_delay_s_nonev"] == pytest.approx(18.0)
     assert s["segments"][1]["mean_total_delay_s_nonev"] == pytest.approx(9.5)
     assert s["never_entered"] == 3 and s["mean_total_delay_s_nonev"] == pytest.approx(37 / 3)
+
+
+def _backlog_run(cross_every_s: int) -> dict:
+    """One lane, two 20 s segments; a car (1 pcu) due each second from 0 to 39 s, entering at
+    once, 30 m before the line; from 1 s on, one crosses every `cross_every_s` seconds,
+    oldest first."""
+    m = _set_up((20.0, 20.0), step_ns=NS_PER_S, inbound_lanes=1)
+    ids = [f"c{i}" for i in range(40)]
+    for k in range(1, 41):  # the step ending at k s, inserted at its start (k - 1 s)
+        m("/sim/departed", rec.Departed(vehicles=[factories.spawn(ids[k - 1])],
+                                        depart_delay_s=[0.0]), k * NS_PER_S)
+        crossed = (k - 1) // cross_every_s
+        present = ids[:k]
+        m("/sim/ground_truth", rec.GroundTruth(
+            k=k, ids=present, x_m=[0.0] * k, y_m=[0.0] * k, speed_mps=[5.0] * k,
+            accel_mps2=[0.0] * k, heading_deg=[0.0] * k, lane_id=["N_in_0"] * k,
+            lane_pos_m=[0.0] * k, dist_to_stop_m=[-1.0 if i < crossed else 30.0
+                                                  for i in range(k)],
+            waiting_to_enter=0), k * NS_PER_S)
+    m("/sim/not_entered", rec.NotEntered(ids=[], station_type=[], waited_s=[]), 40 * NS_PER_S)
+    m("/run/progress", rec.Progress(segment=-1, wall_s=1.0), 40 * NS_PER_S)
+    return m.summary()
+
+
+def test_a_segments_demand_is_what_was_due_and_its_backlog_growth_the_rest() -> None:
+    # Crossing as fast as they come, each a second after it entered: served.
+    served = _backlog_run(cross_every_s=1)["segments"]
+    assert [s["demand_pcu_ln_h"] for s in served] == [pytest.approx(3600.0)] * 2
+    assert served[1]["throughput_pcu_ln_h"] == pytest.approx(3600.0)
+    assert served[1]["backlog_growth_veh_ln_h"] == pytest.approx(0.0)
+    # Half as fast: the backlog grows by 1 vehicle every 2 s, 1800 per lane-hour.
+    half = _backlog_run(cross_every_s=2)["segments"]
+    assert half[1]["throughput_pcu_ln_h"] == pytest.approx(1800.0)
+    assert half[1]["backlog_growth_veh_ln_h"] == pytest.approx(1800.0, rel=0.05)
+    assert half[1]["mean_backlog_veh"] > half[0]["mean_backlog_veh"]
+
+
+def test_without_the_runs_end_the_demand_is_unknown() -> None:
+    s = _fed([[0.0, 0.0]] * 3, delays=[0.0, 0.0], outside=[0, 1, 2]).summary()
+    assert s["segments"][0]["demand_pcu_ln_h"] is None
+    assert s["segments"][0]["mean_backlog_veh"] == pytest.approx(3.0)  # 2 in + 1 outside
+
+
+def test_the_second_halfs_throughput_counts_its_own_crossings() -> None:
+    # One crossing every 2 s, in the steps ending at 3, 5, ..., 19 s: 9 in the 20 s
+    # segment, 5 of them after its middle.
+    seg = _backlog_run(cross_every_s=2)["segments"][0]
+    assert seg["throughput_pcu_ln_h"] == pytest.approx(9 * 3600.0 / 20)
+    assert seg["throughput_2nd_half_pcu_ln_h"] == pytest.approx(5 * 3600.0 / 10)

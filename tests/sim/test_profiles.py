@@ -34,8 +34,9 @@ def test_segment_index_rejects_negative_time() -> None:
 def test_unknown_profile_names_the_choices() -> None:
     with pytest.raises(ValueError) as err:
         get_profile("rush")
-    assert str(err.value) == "unknown profile 'rush'; choose one of: paper, short, smoke"
-    assert set(PROFILES) == {"paper", "short", "smoke"}
+    assert str(err.value) == ("unknown profile 'rush'; choose one of: paper, short, smoke, "
+                              "capacity, capacity-short")
+    assert set(PROFILES) == {"paper", "short", "smoke", "capacity", "capacity-short"}
 
 
 def test_segment_validation() -> None:
