@@ -7,9 +7,11 @@ from pathlib import Path
 
 import msgspec
 
+from logs.arrivals import ArrivalGroup, arrival_groups
 from logs.ev_trips import EvTrip, EvTrips
 from logs.metrics import Metrics, with_config
 from logs.reader import LogError, RunLog, iter_records
+from logs.safety import Safety
 
 
 def _fed(path: Path, sink: Callable[[str, msgspec.Struct, int], None]) -> RunLog:
@@ -41,3 +43,14 @@ def ev_trips_from_log(path: Path) -> tuple[list[EvTrip], RunLog]:
     if trips.zone_radius_m is None:
         raise _not_a_run_log(path)
     return trips.trips(), log
+
+
+def arrivals_from_log(path: Path, t0_s: float = 0.0,
+                      t1_s: float = float("inf")) -> tuple[list[ArrivalGroup], RunLog]:
+    """How closely the vehicles kept their reservations (logs.arrivals), crossings in
+    [t0_s, t1_s)."""
+    safety = Safety()
+    log = _fed(path, safety)
+    if safety.jmap is None:
+        raise _not_a_run_log(path)
+    return arrival_groups(safety, t0_s, t1_s), log

@@ -104,6 +104,13 @@ class Crossing:
     link_state: str | None  # the light on its link then (None: unknown)
     slot: str  # SLOT_NONE, SLOT_OUTSIDE or SLOT_WITHIN (meaningful only with reservations)
     window_miss_s: float | None = None  # before (< 0) or after (> 0) its window; None: no slot
+    # Of its reservation, when it held one (logs.arrivals): its own time at the line, its
+    # place in the platoon (0: the leader), the line speed the slot counted on; and its
+    # speed just past the line (SUMO's, of the step it crossed in).
+    own_ns: int | None = None
+    place: int | None = None
+    min_line_speed_mps: float | None = None
+    speed_mps: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -265,6 +272,8 @@ class _Zones:
         self.states = {key: _ZoneState(z.from_m, z.to_m) for key, z in by_key.items()
                        if (z.foe, z.movement) in by_key}
         self.encounters: list[Encounter] = []
+        # Every stay in a zone: (zone, vehicle, entry ns, exit ns) (logs.arrivals).
+        self.stays: list[tuple[Pair, str, float, float]] = []
 
     def visits(self, movement: int) -> list[_Visit]:
         return [_Visit(key, s.from_m, s.to_m) for key, s in self.states.items()
@@ -290,6 +299,7 @@ class _Zones:
     def _leave(self, event: _ZoneEvent) -> None:
         zone, foe = self.states[event.zone], self.states[event.zone[::-1]]
         entered = zone.occupants.pop(event.vehicle_id, (event.t_ns, event.speed_mps))
+        self.stays.append((event.zone, event.vehicle_id, entered[0], event.t_ns))
         for other_id, other in foe.occupants.items():  # both in at once: an overlap
             (first_id, first), (second_id, second) = sorted(
                 [(event.vehicle_id, entered), (other_id, other)], key=lambda v: v[1][0])
@@ -343,11 +353,16 @@ class _SlotBook:
         for key in void:  # a copy delivered after this would not be valid
             del self._frames[key]
 
+    def held(self, vehicle_id: str, t_ns: float) -> Reservation | None:
+        """The valid reservation the vehicle holds at t_ns, if any."""
+        frame = self._held.get(vehicle_id)
+        return None if frame is None or frame.valid_until_ns < t_ns else frame
+
     def slot(self, vehicle_id: str, t_ns: float) -> tuple[str, float | None]:
         """Whether the vehicle holds a valid reservation at t_ns and crosses within its own
         window; how far outside it, s (< 0 before it)."""
-        frame = self._held.get(vehicle_id)
-        if frame is None or frame.valid_until_ns < t_ns:
+        frame = self.held(vehicle_id, t_ns)
+        if frame is None:
             return SLOT_NONE, None
         own_ns = frame.arrive_t_ns + frame.dest.index(vehicle_id) * frame.headway_ns
         if t_ns < own_ns:
@@ -448,6 +463,16 @@ class Safety:
     def encounters(self) -> list[Encounter]:
         return self._zones.encounters
 
+    @property
+    def jmap(self) -> JunctionMap | None:
+        """The junction's map, once the log has given it."""
+        return None if self._movements is None else self._movements.jmap
+
+    @property
+    def stays(self) -> list[tuple[Pair, str, float, float]]:
+        """Every stay of a vehicle in a conflict zone: (zone, vehicle, entry ns, exit ns)."""
+        return self._zones.stays
+
     def __call__(self, topic: str, record: msgspec.Struct, t_ns: int) -> None:
         self._t_ns = max(self._t_ns, t_ns)
         if isinstance(record, r.GroundTruth):
@@ -522,9 +547,15 @@ class Safety:
                 (s_m,) = movements.project([movement.index], [(rec.x_m[i], rec.y_m[i])])
                 crossed_ns = _time_at(passage.t_ns, passage.s_m, t_ns, s_m, 0.0)
         slot, miss_s = self._slots.slot(vid, crossed_ns)
-        self.crossings.append(Crossing(vid, crossed_ns, None if movement is None
-                                       else movement.index, self._link_state(movement),
-                                       slot, miss_s))
+        held = self._slots.held(vid, crossed_ns)
+        place = None if held is None else held.dest.index(vid)
+        self.crossings.append(Crossing(
+            vid, crossed_ns, None if movement is None else movement.index,
+            self._link_state(movement), slot, miss_s,
+            own_ns=None if held is None or place is None
+            else held.arrive_t_ns + place * held.headway_ns,
+            place=place, min_line_speed_mps=None if held is None else held.min_line_speed_mps,
+            speed_mps=float(rec.speed_mps[i])))
         if passage is None or not passage.visits:
             return None
         self._passages[vid] = passage

@@ -1,4 +1,4 @@
-"""The `vtl` command line: `vtl run`, `vtl replay metrics|evs|foxglove|plot|redrive`,
+"""The `vtl` command line: `vtl run`, `vtl replay metrics|evs|arrivals|foxglove|plot|redrive`,
 `vtl sweep`, `vtl report`, `vtl config`, `vtl bench`."""
 
 from __future__ import annotations
@@ -239,6 +239,20 @@ def _add_replay_parser(sub: argparse._SubParsersAction) -> None:
                                     "junction, elsewhere).")
     e.add_argument("file", type=Path, metavar="FILE.mcap")
     e.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    a = rsub.add_parser(
+        "arrivals", help="how closely the vehicles kept their reservations",
+        description="From the MCAP log alone, per turn and place in the platoon (leader, "
+                    "follower): the vehicles' arrival error at the stop line against their "
+                    "own time in the reservation they held (percentiles; > 0 late), how "
+                    "many were early, more than 0.1 s late, or slower at the line than "
+                    "their slot counted on, and the mean time a vehicle spent in one of "
+                    "its conflict zones (docs/vtl-ev.md).")
+    a.add_argument("file", type=Path, metavar="FILE.mcap")
+    a.add_argument("--from", type=float, default=0.0, dest="t0_s", metavar="S",
+                   help="only crossings from this simulated time on")
+    a.add_argument("--to", type=float, default=float("inf"), dest="t1_s", metavar="S",
+                   help="only crossings before this simulated time")
+    a.add_argument("--json", action="store_true", help="print JSON instead of a table")
     f = rsub.add_parser(
         "foxglove", help="write a Foxglove scene (MCAP) of the run",
         description="Write the run as a scene that Foxglove opens and draws: the junction "
@@ -484,7 +498,14 @@ def _cmd_replay(args: argparse.Namespace) -> int:
         return _cmd_replay_foxglove(args)
     if args.replay_command == "plot":
         return _cmd_replay_plot(args)
-    if args.replay_command == "evs":
+    if args.replay_command == "arrivals":
+        from logs.arrivals import arrivals_table, group_dict
+        from logs.replay import arrivals_from_log
+
+        groups, log = arrivals_from_log(args.file, args.t0_s, args.t1_s)
+        text = (json.dumps([group_dict(g) for g in groups], indent=2) if args.json
+                else arrivals_table(groups))
+    elif args.replay_command == "evs":
         trips, log = ev_trips_from_log(args.file)
         text = (json.dumps([trip_dict(t) for t in trips], indent=2) if args.json
                 else ev_table(trips))
