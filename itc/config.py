@@ -74,6 +74,14 @@ class ItcConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     zone_margin_m: NonNegative = 1.0  # added before and after each conflict zone of two paths
     plan_slack_s: NonNegative = 0.5  # a slot is never earlier than the earliest arrival + this
     late_tolerance_s: NonNegative = 0.5  # a member may enter this long after its own time
+    # How late a member is budgeted to be in the table's windows of its conflict zones and
+    # its slot's clear time (at most late_tolerance_s). A member that will be later than
+    # this and is not re-planned for it (still within the tolerance, or unable to stop)
+    # has its platoon's block grown to cover its real arrival. Measured (`vtl replay
+    # arrivals`, short seed 1): 99 % of crossings within 0.13 s of their time, followers
+    # 0.21 s; 0.2 s serves more (docs/vtl-ev.md) but is not the default yet: the default
+    # is the tolerance, as before.
+    window_late_s: NonNegative = 0.5
     # The fleet's limits (the lowest acceleration, the hardest braking, the top speed) are
     # not set here: the ITC is told them from the vehicle types (kinematics.fleet_limits),
     # and caps the speed by the approaches' limits. A turn's internal lanes are slower
@@ -99,6 +107,9 @@ class ItcConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     ev_lane_priority_m: NonNegative = 0.0
 
     def __post_init__(self) -> None:
+        if self.window_late_s > self.late_tolerance_s:
+            raise ValueError(f"window_late_s ({self.window_late_s}) must be <= "
+                             f"late_tolerance_s ({self.late_tolerance_s})")
         if self.split_gap_m < self.merge_gap_m:
             raise ValueError(f"split_gap_m ({self.split_gap_m}) must be >= merge_gap_m "
                              f"({self.merge_gap_m})")

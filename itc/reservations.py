@@ -1,9 +1,10 @@
 """The reservation table: who occupies which part of the junction when.
 
 A slot is a platoon's passage on one movement: its leader reaches the stop line
-at `arrive_ns`, its last member at `last_arrive_ns` (each member may be up to
-`late_ns` late). For each pair of conflicting movements the table knows the zone
-where their paths meet (itc.conflicts); two slots conflict when their times in
+at `arrive_ns`, its last member at `last_arrive_ns` (each member is budgeted to be up
+to `late_ns` late: `itc.window_late_s`, from the measured arrival errors). For each
+pair of conflicting movements the table knows the zone where their paths meet
+(itc.conflicts); two slots conflict when their times in
 that zone overlap, with `clearance_buffer_ns` between them. Times in a zone are
 bounded pessimistically: the earliest entry at the speed cap, the latest exit starting
 from the slot's slow speed (on a turn, accelerating no faster than the turn's lower
@@ -30,7 +31,7 @@ class Slot:
     movement: int
     arrive_ns: int  # leader at the stop line
     last_arrive_ns: int  # last member at the stop line
-    clear_ns: int  # the platoon has left the junction (late tolerance included)
+    clear_ns: int  # the platoon has left the junction (the lateness its windows budget included)
     headway_ns: int
     revision: int
     members: tuple[str, ...] = ()  # at grant, front first: member i's time is arrive + i*headway

@@ -74,7 +74,7 @@ class VtlEvController:
         self.book = PlatoonBook(config.max_platoon_size, config.merge_gap_m, config.split_gap_m)
         self.table = ReservationTable(jmap, s_to_ns(config.clearance_buffer_s), Motion(
             cap_mps=self._cap, accel_mps2=self._accel,
-            late_ns=s_to_ns(config.late_tolerance_s), vehicle_length_m=_VEHICLE_LENGTH_M,
+            late_ns=s_to_ns(config.window_late_s), vehicle_length_m=_VEHICLE_LENGTH_M,
             margin_m=config.zone_margin_m))
         self._by_lane = {(m.from_lane, m.to_edge): m.index for m in jmap.movements}
         # The member headway of each movement at its speed (a turn's is lower: table.cap_of):
@@ -263,12 +263,14 @@ class VtlEvController:
                                 self._cap, self.table.cap_of(track.movement),
                                 self._brake)
 
-    def _late(self, track: Track, due_ns: int, t_ns: int) -> bool:
-        """The vehicle cannot be at the line within the late tolerance of its time any more:
-        it is past it, or even full acceleration from its state now would not make it."""
-        cfg = self.cfg
+    def _late(self, track: Track, due_ns: int, t_ns: int,
+              tolerance_s: float | None = None) -> bool:
+        """The vehicle cannot be at the line within the late tolerance (or `tolerance_s`) of
+        its time any more: it is past it, or even full acceleration from its state now
+        would not make it."""
+        tolerance_s = self.cfg.late_tolerance_s if tolerance_s is None else tolerance_s
         reach = self._reach_s(track)
-        return t_ns + s_to_ns(reach) > due_ns + s_to_ns(cfg.late_tolerance_s)
+        return t_ns + s_to_ns(reach) > due_ns + s_to_ns(tolerance_s)
 
     def _late_and_can_stop(self, track: Track, slot: Slot, t_ns: int) -> bool:
         """The member will miss its own time in the slot, and it can still stop before the
@@ -305,18 +307,23 @@ class VtlEvController:
                                          self._tracks_now, self._t_now, []) is not None
 
     def _cover_committed_late(self, tracks: dict[str, Track], t_ns: int) -> None:
-        """A member that is late and can no longer stop crosses anyway (at speed: the
-        vehicle side commits): its platoon's block grows to cover it, and the conflicting
-        slots that now overlap it are moved in `_plan`."""
+        """A member that will be later than its windows budget (`window_late_s`) and is
+        not re-planned for it crosses so: one still within the late tolerance, or one that
+        can no longer stop (the vehicle side commits, at speed). Its platoon's block grows
+        to cover its real arrival, and the conflicting slots that now overlap it are moved
+        in `_plan`."""
         cfg = self.cfg
         for pid, slot in list(self.table.current.items()):
             grown = slot
             for vid in slot.members:
                 tr = tracks.get(vid)
-                if (tr is None or vid in self._member_crossed
-                        or kin.can_stop(tr.dist_m, tr.speed_mps, cfg.plan_decel_mps2)
-                        or not self._late(tr, slot.member_time_ns(vid), t_ns)):
+                if tr is None or vid in self._member_crossed:
                     continue
+                due_ns = slot.member_time_ns(vid)
+                if not self._late(tr, due_ns, t_ns, cfg.window_late_s) or (
+                        self._late(tr, due_ns, t_ns)
+                        and kin.can_stop(tr.dist_m, tr.speed_mps, cfg.plan_decel_mps2)):
+                    continue  # on time, or re-planned (_missed, _detach_late_members)
                 reach = self._reach_s(tr)
                 at_line = t_ns + s_to_ns(reach)
                 slow = min(grown.slow_mps, tr.speed_mps)
@@ -326,7 +333,7 @@ class VtlEvController:
                 grown = replace(grown, last_arrive_ns=max(grown.last_arrive_ns, at_line),
                                 slow_mps=slow, clear_ns=max(
                                     grown.clear_ns,
-                                    at_line + s_to_ns(cfg.late_tolerance_s + cross_s)))
+                                    at_line + s_to_ns(cfg.window_late_s + cross_s)))
             if grown != slot:
                 self.table.current[pid] = grown
 
@@ -366,7 +373,7 @@ class VtlEvController:
                    for v in members)
         path_m = self.jmap.movements[platoon.movement].length_m + last.length_m
         cross_s = kin.time_to_cover(path_m, slow, self._accel, cap)
-        clear_ns = last_ns + s_to_ns(cfg.late_tolerance_s + cross_s)
+        clear_ns = last_ns + s_to_ns(cfg.window_late_s + cross_s)
         return Slot(platoon.movement, arrive_ns, last_ns, clear_ns, h_ns, -1,
                     tuple(members), slow)
 

@@ -262,6 +262,8 @@ class RunConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
             data.pop("end_s")  # nor those of before this
         if self.security.mode == "off":
             data.pop("security")  # nor those without security
+        if self.itc.window_late_s == self.itc.late_tolerance_s:
+            data["itc"].pop("window_late_s")  # nor those whose windows budget the tolerance
         # A user's files by their content: the same path with other traffic is another run.
         for key in ("net_file", "routes_file"):
             path = data["network"][key]

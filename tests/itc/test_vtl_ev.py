@@ -599,10 +599,10 @@ def test_a_slot_counts_on_the_slowest_members_floor_at_the_line() -> None:
     assert rq.min_line_speed_mps == kin.line_speed_floor(6.0, 0.0, a, b, VMAX)  # a's, not b's
     assert rm.min_line_speed_mps == kin.line_speed_floor(60.0, VMAX, a, b, VMAX) == VMAX
     path_m = JMAP.movements[_MOVEMENT[("N_in", "S_out")]].length_m + 5.0
-    crossing_s = (rq.clear_t_ns - (rq.arrive_t_ns + rq.headway_ns)) / S - CFG.late_tolerance_s
+    crossing_s = (rq.clear_t_ns - (rq.arrive_t_ns + rq.headway_ns)) / S - CFG.window_late_s
     assert crossing_s == pytest.approx(kin.time_to_cover(
         path_m, rq.min_line_speed_mps, a, VMAX), abs=1e-6)
-    assert (rm.clear_t_ns - rm.arrive_t_ns) / S - CFG.late_tolerance_s == pytest.approx(
+    assert (rm.clear_t_ns - rm.arrive_t_ns) / S - CFG.window_late_s == pytest.approx(
         path_m / VMAX, abs=1e-6)
 
 
@@ -705,3 +705,52 @@ def test_a_car_at_the_edge_of_the_frames_domain_is_planned_and_the_plan_goes_out
     grants = [x for x in sent if isinstance(x, Reservation)]
     assert grants and grants[0].dest == ("v1",)
     assert wire.unpack_frames(wire.encode_frames(sent)) == sent
+
+
+def test_a_member_later_than_its_window_but_within_the_tolerance_grows_its_block() -> None:
+    """The windows budget `window_late_s` of lateness, less than the late tolerance: a
+    member that will be later than that, but not so late that it is re-planned, has its
+    platoon's block grown to its real arrival (not detached: it may still go)."""
+    cfg = msgspec.structs.replace(CFG, window_late_s=0.2)
+    assert cfg.window_late_s < cfg.late_tolerance_s
+    a = Car("a", "W_in", "E_out", 60.0, 10.0)
+    b = Car("b", "W_in", "E_out", 68.0, 6.0)
+    junction = Junction(a, b, cfg=cfg)
+    junction.step()
+    r = junction.latest("b")
+    assert r.dest == ("a", "b")
+    due_b = r.arrive_t_ns + r.headway_ns
+    ctrl = junction.ctrl
+    (pid,) = [p for p, s in ctrl.table.current.items() if "b" in s.members]
+    granted = ctrl.table.current[pid]
+    # b, slowed to 5 m/s, is where the soonest it can reach the line is 0.35 s after its
+    # own time (one step from now): past the window's budget, within the tolerance; and
+    # it can stop.
+    to_go_s = (due_b - junction.t_ns - STEP) / S + 0.35
+    lo, hi = 0.0, 200.0
+    for _ in range(60):
+        mid = (lo + hi) / 2
+        lo, hi = ((mid, hi) if kin.time_to_line(mid, 5.0, f.FLEET.accel_mps2, VMAX, VMAX,
+                                                f.FLEET.decel_mps2) < to_go_s else (lo, mid))
+    assert lo > a.dist  # still behind a
+    b.dist, b.speed = lo, 5.0
+    assert kin.can_stop(b.dist, b.speed, cfg.plan_decel_mps2)
+    junction.step(check=False)
+    grown = ctrl.table.current[pid]
+    assert grown.members == ("a", "b")  # still one platoon: within the tolerance
+    assert grown.last_arrive_ns >= due_b + _ns(cfg.window_late_s) > granted.last_arrive_ns
+    assert grown.revision == granted.revision
+
+
+def test_the_windows_late_budget_cannot_exceed_the_tolerance() -> None:
+    with pytest.raises(ValueError, match=r"window_late_s \(0.6\) must be <= late_tolerance_s"):
+        ItcConfig(window_late_s=0.6)
+    tight = Junction(Car("a", "N_in", "S_out", 60.0, VMAX),
+                     cfg=msgspec.structs.replace(CFG, window_late_s=0.2))
+    loose = Junction(Car("a", "N_in", "S_out", 60.0, VMAX))
+    tight.step()
+    loose.step()
+    # The same slot, cleared 0.3 s sooner: what its windows budget for lateness.
+    t, lo = tight.latest("a"), loose.latest("a")
+    assert t.arrive_t_ns == lo.arrive_t_ns
+    assert lo.clear_t_ns - t.clear_t_ns == _ns(0.3)

@@ -79,6 +79,7 @@ def test_other_volumes_name_the_run_and_leave_the_default_name_alone() -> None:
                 "listen", "external_hosts", "external_timeout_s", "end_s", "fault_profile",
                 "faults", "attacks", "security", "record", "bus"):
         data.pop(key)
+    data["itc"].pop("window_late_s")  # at the tolerance, as by default
     canonical = json.dumps(data, sort_keys=True).encode()
     assert default.digest() == hashlib.blake2b(canonical, digest_size=4).hexdigest()
     assert [s.pcu_per_lane_h for s in custom.volume_profile().segments][2] == 1000.0
@@ -126,3 +127,10 @@ def test_the_bus_options_do_not_name_the_run() -> None:
     secured = resolve_config(sets=['listen=["tls/127.0.0.1:7447"]', *_TLS, "bus.acl=true",
                                    'bus.key_file="itc.key"'])
     assert secured.digest() == resolve_config().digest()
+
+
+def test_a_window_budget_at_the_tolerance_leaves_the_run_name_alone() -> None:
+    default = resolve_config(sets=['controller="vtl-ev"'])
+    same = resolve_config(sets=['controller="vtl-ev"', "itc.window_late_s=0.5"])
+    tight = resolve_config(sets=['controller="vtl-ev"', "itc.window_late_s=0.2"])
+    assert same.digest() == default.digest() != tight.digest()
