@@ -184,25 +184,27 @@ def capacity_markdown(verdicts: list[Capacity]) -> list[str]:
 
 
 def plot_capacity(verdicts: list[Capacity], path: Path) -> None:
-    """Throughput against demand per series (mean over seeds, 95 % interval), with the
-    diagonal (all the demand served) and each series' capacity marked."""
+    """Throughput against the steps' realised demand per series (means over seeds, the
+    throughput's 95 % interval), with the diagonal (all the demand served) and each
+    series' capacity step marked."""
     plt = pyplot()
     figure, ax = plt.subplots(figsize=(6.0, 4.5))
     top = 0.0
     for v in verdicts:
-        xs = np.array([s.volume for s in v.steps])
+        xs = np.array([s.demand for s in v.steps])
         ys = np.array([s.throughput for s in v.steps])
         ci = np.nan_to_num(np.array([s.throughput_ci95 for s in v.steps]))
         (line, *_) = ax.errorbar(xs, ys, yerr=[np.minimum(ci, np.nan_to_num(ys)), ci],
                                  marker="o", capsize=3, label=f"{v.label} "
                                  f"(capacity {_volume(v.capacity)})")
-        if v.capacity is not None:
-            ax.axvline(v.capacity, color=line.get_color(), linestyle=":", linewidth=0.9)
+        at = v.at_capacity
+        if at is not None:
+            ax.axvline(at.demand, color=line.get_color(), linestyle=":", linewidth=0.9)
         top = max(top, float(np.nanmax(xs)), float(np.nanmax(ys + ci)))
     ax.plot([0, top], [0, top], color="grey", linewidth=0.8, linestyle="--",
             label="throughput = demand")
     legend(ax)
-    ax.set_xlabel("demand of the step (pcu/lane/h)")
+    ax.set_xlabel("demand of the step, as drawn (pcu/lane/h)")
     ax.set_ylabel("throughput over the step's second half (pcu/lane/h)")
     ax.set_title("Saturation test: throughput against demand (mean, 95 % CI over seeds)",
                  fontsize="medium")
