@@ -79,8 +79,8 @@ class ItcConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     # this and is not re-planned for it (still within the tolerance, or unable to stop)
     # has its platoon's block grown to cover its real arrival. Measured (`vtl replay
     # arrivals`, short seed 1): 99 % of crossings within 0.13 s of their time, followers
-    # 0.21 s; 0.2 s serves more (docs/vtl-ev.md) but is not the default yet: the default
-    # is the tolerance, as before.
+    # 0.21 s; 0.2 s serves more on a perfect channel but far less at 20 % loss
+    # (docs/vtl-ev.md): the default is the tolerance, as before.
     window_late_s: NonNegative = 0.5
     # The fleet's limits (the lowest acceleration, the hardest braking, the top speed) are
     # not set here: the ITC is told them from the vehicle types (kinematics.fleet_limits),
