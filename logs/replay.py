@@ -8,11 +8,13 @@ from pathlib import Path
 
 import msgspec
 
+from logs.arrivals import ArrivalGroup, arrival_groups
 from logs.ev_trips import EvTrip, EvTrips
 from logs.metrics import Metrics, with_config
 from logs.reader import LogError, RunLog, iter_records
 from logs.recorder import Recorder
 from logs.records import JSON_LOG_FORMAT
+from logs.safety import Safety
 
 
 def _fed(path: Path, sink: Callable[[str, msgspec.Struct, int], None]) -> RunLog:
@@ -77,3 +79,14 @@ def unpack_log(path: Path, out: Path) -> RunLog:
 
 def _media_type(name: str) -> str:
     return "application/xml" if name.endswith(".xml") else "application/octet-stream"
+
+
+def arrivals_from_log(path: Path, t0_s: float = 0.0,
+                      t1_s: float = float("inf")) -> tuple[list[ArrivalGroup], RunLog]:
+    """How closely the vehicles kept their reservations (logs.arrivals), crossings in
+    [t0_s, t1_s)."""
+    safety = Safety()
+    log = _fed(path, safety)
+    if safety.jmap is None:
+        raise _not_a_run_log(path)
+    return arrival_groups(safety, t0_s, t1_s), log
