@@ -16,8 +16,10 @@ import logging
 import time
 from collections import defaultdict
 from collections.abc import Callable, Iterable
+from itertools import chain
 
 import msgspec
+import numpy as np
 from msgspec import UNSET
 
 from agents.ldm import BeaconTable
@@ -34,6 +36,7 @@ from comms.wire import (
     Tick,
     VehicleState,
     decode_frame,
+    names_of,
     pack_frames,
 )
 from comms.zenoh_transport import HostClock
@@ -113,7 +116,8 @@ class AgentHost:
                 self._listens.pop(agent_id, None)
         self._clock_offsets_ns = dict(tick.clock_offsets_ns)
         paused = set(tick.paused)
-        inbox, rejected = _inboxes(self._screened(tick, set(self._agents) - paused),
+        inbox, rejected = _inboxes(tick.receivers,
+                                   self._screened(tick, set(self._agents) - paused),
                                    self._table)
         self._states = {s.vehicle_id: s for s in tick.states}
         inputs = [(agent_id, StepInput(
@@ -124,10 +128,11 @@ class AgentHost:
 
     def _react(self, tick: Tick) -> Done:
         """An event tick: each agent with copies runs at the arrival of its last one."""
-        inbox, rejected = _inboxes(self._screened(tick, set(self._agents)), self._table)
+        inbox, rejected = _inboxes(tick.receivers, self._screened(tick, set(self._agents)),
+                                   self._table)
         arrival: dict[str, int] = {}
         for delivery in tick.deliveries:
-            for receiver in delivery.to:
+            for receiver in names_of(tick.receivers, delivery):
                 arrival[receiver] = max(arrival.get(receiver, 0), delivery.arrival_t_ns)
         inputs = [(agent_id, StepInput(
             tick.k, arrival[agent_id] + self._clock_offsets_ns.get(agent_id, 0),
@@ -163,7 +168,8 @@ class AgentHost:
         that run (comms.security.layer)."""
         if self.security is None:
             return tick.deliveries
-        return self.security.screen(tick.deliveries, self._clock_offsets_ns, takers)
+        return self.security.screen(tick.receivers, tick.deliveries, self._clock_offsets_ns,
+                                    takers)
 
     def _listen_changes(self) -> tuple[Listening, ...]:
         """Agents whose listen set (or what they react to) changed in this step; a new
@@ -196,18 +202,20 @@ class AgentHost:
         return steps
 
 
-def _inboxes(deliveries: Iterable[Delivery], table: BeaconTable | None = None,
+def _inboxes(receivers: tuple[str, ...], deliveries: Iterable[Delivery],
+             table: BeaconTable | None = None,
              ) -> tuple[dict[str, list[Frame]], dict[str, int]]:
     """Each agent's frames, in delivery order; a damaged copy is decoded as a receiver's
     radio would, and what does not decode is counted, never handed over. A car's beacon
     to agents that keep a row of the host's beacon table is filed there instead, all of
-    the step's at once."""
+    the step's at once, by the receivers' indices (never a Python object per copy)."""
     inbox: dict[str, list[Frame]] = defaultdict(list)
     rejected: dict[str, int] = {}
     row_of = table.members if table is not None else {}
+    rx_rows = [row_of.get(r, -1) for r in receivers] if row_of else []
+    rowless = {i for i, row in enumerate(rx_rows) if row < 0}
     filed: list[Beacon] = []
-    rows: list[int] = []
-    counts: list[int] = []
+    filed_to: list[tuple[int, ...]] = []
     for delivery in deliveries:
         frame = delivery.frame
         if delivery.damaged:
@@ -218,18 +226,17 @@ def _inboxes(deliveries: Iterable[Delivery], table: BeaconTable | None = None,
                 continue
         if frame is None:
             continue
-        to = delivery.to
+        to: Iterable[int] = delivery.to
         if row_of and type(frame) is Beacon and frame.station_type == "car":
-            get = row_of.get
-            its_rows = [get(r, -1) for r in to]
             filed.append(frame)
-            rows += its_rows
-            counts.append(len(its_rows))
-            if -1 not in its_rows:
+            filed_to.append(delivery.to)
+            if not rowless:
                 continue
-            to = tuple(r for r, row in zip(to, its_rows, strict=True) if row < 0)
-        for receiver in to:
-            inbox[receiver].append(frame)
-    if table is not None:
-        table.file(filed, rows, counts)
+            to = sorted(rowless.intersection(delivery.to))  # the receivers without a row
+        for i in to:
+            inbox[receivers[i]].append(frame)
+    if table is not None and filed:
+        index = np.fromiter(chain.from_iterable(filed_to), np.int64)
+        table.file(filed, np.asarray(rx_rows, dtype=np.int64)[index],
+                   [len(to) for to in filed_to])
     return inbox, rejected

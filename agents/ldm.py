@@ -139,7 +139,7 @@ class BeaconTable:
         """A car's beacon delivered to these cars of the host."""
         self.file([b], [self._row_of[r] for r in receivers], [len(receivers)])
 
-    def file(self, beacons: Sequence[Beacon], rows: Sequence[int],
+    def file(self, beacons: Sequence[Beacon], rows: Sequence[int] | npt.NDArray[np.int64],
              counts: Sequence[int]) -> None:
         """A step's car beacons, in delivery order, each delivered to `counts[i]` cars:
         their rows, one after the other in `rows` (-1 for a receiver without a row, which

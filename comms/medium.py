@@ -36,7 +36,7 @@ from comms.channel import DELIVERED, DROP_REASONS, ChannelModel
 from comms.faults import NO_COPY, CopyBatch, FaultEngine
 from comms.frames import Frame, frame_type_name
 from comms.keyed_random import id_hash
-from comms.wire import Delivery, damage, encode
+from comms.wire import Deliveries, Delivery, damage, encode
 
 TOPIC_SEP = ":"  # "Beacon:ev": a frame type, narrowed to one station type of sender
 RECEIVER_LEFT = "receiver_left"  # the receiver's vehicle arrived before the frame did
@@ -372,14 +372,14 @@ class Medium:
         return xy
 
     # -- delivery ---------------------------------------------------------------
-    def due(self, k: int, log: StepRadioLog) -> dict[str, list[Delivery]]:
-        """The deliveries of step k per host, each list sorted by (arrival, sender, seq).
+    def due(self, k: int, log: StepRadioLog) -> dict[str, Deliveries]:
+        """The deliveries of step k per host, each sorted by (arrival, sender, seq).
 
         A copy a fault corrupted is handed over as damaged bytes, which the receiver's
         host cannot decode: it is recorded as dropped, by that fault."""
         return self._deliver(self._pending.pop(k, []), log)
 
-    def events(self, log: StepRadioLog) -> dict[str, list[Delivery]]:
+    def events(self, log: StepRadioLog) -> dict[str, Deliveries]:
         """The copies that arrived within the step they were sent in, for receivers that
         react to them at once, per host; none are left for later."""
         batches, self._now = self._now, []
@@ -390,7 +390,7 @@ class Medium:
         return bool(self._now)
 
     def _deliver(self, batches: list[_InFlight], log: StepRadioLog,
-                 ) -> dict[str, list[Delivery]]:
+                 ) -> dict[str, Deliveries]:
         log.reasons = self.reasons
         if not batches:
             return {}
@@ -419,8 +419,9 @@ class Medium:
         distance, damage = distance[order], damage[order]
         # Receivers that left since the frame was sent.
         hosts = sorted({lst.host for n in names if (lst := self._listeners.get(n)) is not None})
-        host_of = np.array([hosts.index(lst.host) if (lst := self._listeners.get(n)) else -1
-                            for n in names], dtype=np.int64)[pos]
+        host_of_name = np.array([hosts.index(lst.host) if (lst := self._listeners.get(n))
+                                 else -1 for n in names], dtype=np.int64)
+        host_of = host_of_name[pos]
         rx_names = np.array(names, dtype=object)[pos]
         left = host_of < 0
         if left.any():
@@ -434,10 +435,20 @@ class Medium:
         whole = ~left & (damage == 0)
         log.delivered_chunks.append(Copies(frames, frame_i[whole], rx_names[whole],
                                            arrival[whole], send_t, distance[whole]))
+        # Each host's receivers in name order; a copy's receiver as its index there.
+        by_name = np.argsort(name_rank)
+        local = np.zeros(len(names), dtype=np.int64)
+        out = {}
         here = ~left
-        return {host: _deliveries(frames, frame_i[rows], arrival[rows], rx_names[rows],
-                                  damage[rows] != 0)
-                for h, host in enumerate(hosts) if (rows := here & (host_of == h)).any()}
+        for h, host in enumerate(hosts):
+            members = by_name[host_of_name[by_name] == h]
+            local[members] = np.arange(len(members))
+            rows = here & (host_of == h)
+            out[host] = Deliveries(
+                receivers=tuple(names[p] for p in members.tolist()),
+                items=_deliveries(frames, frame_i[rows], arrival[rows], local[pos[rows]],
+                                  damage[rows] != 0))
+        return out
 
     @property
     def in_flight(self) -> int:
@@ -445,26 +456,27 @@ class Medium:
 
 
 def _deliveries(frames: list[Frame], frame_i: IntArray, arrival: IntArray,
-                receivers: npt.NDArray[np.object_], damaged: npt.NDArray[np.bool_],
-                ) -> list[Delivery]:
-    """One host's sorted copies as Deliveries: copies of one frame arriving at once travel
-    together (a damaged copy alone, as the bytes its receiver got)."""
+                receivers: IntArray, damaged: npt.NDArray[np.bool_],
+                ) -> tuple[Delivery, ...]:
+    """One host's sorted copies as Deliveries (receivers by their index among the host's):
+    copies of one frame arriving at once travel together (a damaged copy alone, as the
+    bytes its receiver got)."""
     start = np.ones(len(frame_i), dtype=bool)
     start[1:] = ((frame_i[1:] != frame_i[:-1]) | (arrival[1:] != arrival[:-1])
                  | damaged[1:] | damaged[:-1])
     starts = np.flatnonzero(start).tolist()
     ends = [*starts[1:], len(frame_i)]
-    names = receivers.tolist()
+    to = receivers.tolist()
     first_frame, first_arrival = frame_i[starts].tolist(), arrival[starts].tolist()
     out = []
     for s, e, i, a in zip(starts, ends, first_frame, first_arrival, strict=True):
         if damaged[s]:
-            out.append(Delivery(arrival_t_ns=a, to=tuple(names[s:e]),
+            out.append(Delivery(arrival_t_ns=a, to=tuple(to[s:e]),
                                 damaged=damage(encode(frames[i]))))
         else:
-            out.append(Delivery(arrival_t_ns=a, to=tuple(names[s:e]),
+            out.append(Delivery(arrival_t_ns=a, to=tuple(to[s:e]),
                                 frame=frames[i]))  # type: ignore[arg-type]
-    return out
+    return tuple(out)
 
 
 def _stations(listens: frozenset[str], frame_type: str) -> frozenset[str] | None:

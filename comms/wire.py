@@ -10,7 +10,8 @@ k and their actuation commands. Frames inside are ordinary frame objects
 from __future__ import annotations
 
 import base64
-from typing import Any, Union
+from collections.abc import Iterator
+from typing import Annotated, Any, Union
 
 import msgspec
 from msgspec import UNSET, UnsetType
@@ -28,8 +29,9 @@ from comms.security.envelope import SecurityReport
 # Ready and Done carries a proof of its origin in its Zenoh attachment (comms.bus_auth),
 # a Done the number of the tick it answers; a set-up query may ask for one; a host's
 # Done.rejected also says what its clock refused (tick_malformed, tick_bad_proof,
-# tick_replayed)
-PROTOCOL_VERSION = 6
+# tick_replayed); 7: a Delivery's receivers (`to`) by their index in its Tick's
+# `receivers`, not by name (at broadcast a tick carries tens of thousands of copies)
+PROTOCOL_VERSION = 7
 
 
 class VehicleState(msgspec.Struct, frozen=True, array_like=True):
@@ -61,15 +63,46 @@ class Spawn(msgspec.Struct, frozen=True, kw_only=True):
     limits: VehicleLimits
 
 
+Index = Annotated[int, msgspec.Meta(ge=0)]
+
+
 class Delivery(msgspec.Struct, frozen=True, kw_only=True):
     """A frame handed to some of the host's agents in this step: the frame, or, when a
     fault corrupted the copy, the damaged bytes the receiver got (base64), which do not
-    decode: the host rejects and counts them."""
+    decode: the host rejects and counts them. Its receivers are given by their index in
+    the tick's `receivers` (at 802.11p's broadcast every car hears every car: a name per
+    copy would be most of a tick)."""
 
     arrival_t_ns: int  # arrival time decided by the channel (<= the tick's t_ns)
-    to: tuple[str, ...]  # receiving agent ids
+    to: tuple[Index, ...]  # receiving agents, as indices into Tick.receivers (ascending)
     frame: AnyFrame | None = None
     damaged: str = ""
+
+
+class Deliveries(msgspec.Struct, frozen=True, kw_only=True):
+    """One host's copies of a step as its tick carries them: the agents they go to
+    (sorted) and the deliveries, whose `to` index those."""
+
+    receivers: tuple[str, ...] = ()
+    items: tuple[Delivery, ...] = ()
+
+    def to(self, delivery: Delivery) -> tuple[str, ...]:
+        """A delivery's receivers by name."""
+        return names_of(self.receivers, delivery)
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def __iter__(self) -> Iterator[Delivery]:
+        return iter(self.items)
+
+    def __getitem__(self, i: int) -> Delivery:
+        return self.items[i]
+
+
+def names_of(receivers: tuple[str, ...], delivery: Delivery) -> tuple[str, ...]:
+    """A delivery's receivers by name, given the receivers of its tick."""
+    return tuple(receivers[i] for i in delivery.to)
 
 
 class Tick(msgspec.Struct, frozen=True, kw_only=True):
@@ -85,6 +118,7 @@ class Tick(msgspec.Struct, frozen=True, kw_only=True):
     spawned: tuple[Spawn, ...] = ()
     removed: tuple[str, ...] = ()
     states: tuple[VehicleState, ...] = ()
+    receivers: tuple[str, ...] = ()  # the agents of the deliveries, sorted: `to` indexes it
     deliveries: tuple[Delivery, ...] = ()  # sorted by (arrival time, sender, seq)
     # Faults of the nodes (comms.fault_profile): agents that do not run in this step (a
     # road-side unit out), agents to build anew, their state lost (it restarted), and
@@ -92,6 +126,11 @@ class Tick(msgspec.Struct, frozen=True, kw_only=True):
     paused: tuple[str, ...] = ()
     restart: tuple[str, ...] = ()
     clock_offsets_ns: dict[str, int] = {}
+
+    def __post_init__(self) -> None:
+        n = len(self.receivers)
+        if any(d.to and max(d.to) >= n for d in self.deliveries):
+            raise ValueError(f"a delivery to a receiver beyond the tick's {n} receivers")
 
 
 class SetSpeed(msgspec.Struct, frozen=True, kw_only=True, tag=True):

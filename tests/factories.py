@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from typing import Any
+
+import msgspec
 
 from comms.frames import Beacon, EvAck, EvClear, EvRequest, Reservation, SignalState, StationType
 from comms.junction_map import Approach, JunctionMap, Movement
 from comms.kinematics import VehicleLimits
-from comms.wire import Spawn, VehicleState
+from comms.wire import Deliveries, Delivery, Spawn, VehicleState
 
 NS_PER_S = 1_000_000_000
 NS_PER_MS = 1_000_000
@@ -145,3 +148,14 @@ def state(vehicle_id: str = "v1", lane_id: str = "N_in_0", dist_to_stop_m: float
     return VehicleState(vehicle_id=vehicle_id, x_m=xy[0], y_m=xy[1], speed_mps=speed_mps,
                         accel_mps2=0.5, heading_deg=180.0, lane_id=lane_id, lane_pos_m=160.0,
                         dist_to_stop_m=dist_to_stop_m)
+
+
+def by_index(deliveries: Iterable[Delivery]) -> Deliveries:
+    """Deliveries written with their receivers by name in `to`, as a tick carries them:
+    the receivers sorted, each delivery's `to` their indices."""
+    deliveries = tuple(deliveries)
+    receivers = tuple(sorted({rx for d in deliveries for rx in d.to}))  # type: ignore[misc]
+    index = {rx: i for i, rx in enumerate(receivers)}
+    return Deliveries(receivers=receivers, items=tuple(
+        msgspec.structs.replace(d, to=tuple(index[rx] for rx in d.to))  # type: ignore[index]
+        for d in deliveries))

@@ -177,12 +177,14 @@ class SecurityLayer:
         return out
 
     # -- receiving --------------------------------------------------------------
-    def screen(self, deliveries: Iterable[Delivery], offsets_ns: Mapping[str, int],
-               takers: frozenset[str] | set[str]) -> list[Delivery]:
+    def screen(self, receivers: tuple[str, ...], deliveries: Iterable[Delivery],
+               offsets_ns: Mapping[str, int], takers: frozenset[str] | set[str],
+               ) -> list[Delivery]:
         """The deliveries whose copies are accepted, for the receivers in `takers` (those
         that run in this tick); each receiver's clock is the arrival time plus its offset.
-        A damaged copy that does not decode passes as it is (the host's decoder counts
-        it); one that does is checked as any other."""
+        `receivers`: the tick's, which a delivery's `to` indexes. A damaged copy that does
+        not decode passes as it is (the host's decoder counts it); one that does is
+        checked as any other."""
         out = []
         for delivery in deliveries:
             frame = delivery.frame
@@ -195,13 +197,13 @@ class SecurityLayer:
                                     frame=frame)  # type: ignore[arg-type]
             if frame is None:
                 continue
-            to = [rx for rx in delivery.to if rx in takers]
+            to = [i for i in delivery.to if receivers[i] in takers]
             if not to:
                 continue
             if len(self._frames) > _CACHE_LIMIT:
                 self._frames.clear()
-            accepted = [rx for rx in to if self._take(
-                frame, rx, delivery.arrival_t_ns + offsets_ns.get(rx, 0))]
+            accepted = [i for i in to if self._take(
+                frame, receivers[i], delivery.arrival_t_ns + offsets_ns.get(receivers[i], 0))]
             if len(accepted) == len(delivery.to):
                 out.append(delivery)
             elif accepted:

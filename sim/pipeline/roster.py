@@ -99,7 +99,7 @@ class Roster:
         return {**positions, **{g: positions[v] for g, v in self.ghost_of.items()
                                 if v in positions}}
 
-    def ticks(self, truth: StepTruth, due: Mapping[str, Sequence[wire.Delivery]],
+    def ticks(self, truth: StepTruth, due: Mapping[str, wire.Deliveries],
               nodes: NodeFaults | None = None) -> dict[str, bytes]:
         """Each host's encoded Tick of the step: its departures, arrivals, its own vehicles'
         states (each vehicle's own truth, as its position fix gives it, goes to its own
@@ -119,6 +119,7 @@ class Roster:
             if agent_id in self.host_of:
                 offsets[self.host_of[agent_id]][agent_id] = offset
         errors = nodes.position_errors_m or {}
+        none = wire.Deliveries()
         for spawn in truth.departed:
             spawned[self.host_of[spawn.vehicle_id]].append(spawn)
         for vid in truth.arrived:
@@ -129,28 +130,29 @@ class Roster:
             error = errors.get(state.vehicle_id)
             states[self.host_of[state.vehicle_id]].append(
                 state if error is None else misplaced(state, *error))
-        return {
-            host: wire.encode(wire.Tick(
+        out = {}
+        for host in self.hosts:
+            box = due.get(host, none)
+            out[host] = wire.encode(wire.Tick(
                 k=truth.k, t_ns=truth.t_ns, spawned=tuple(spawned[host]),
                 removed=tuple(removed[host]), states=tuple(states[host]),
-                deliveries=tuple(due.get(host, ())),
+                receivers=box.receivers, deliveries=box.items,
                 paused=tuple(per_host[host]["paused"]), restart=tuple(per_host[host]["restart"]),
                 clock_offsets_ns=offsets[host],
             ))
-            for host in self.hosts
-        }
+        return out
 
-
-    def event_ticks(self, truth: StepTruth, events: Mapping[str, Sequence[wire.Delivery]],
+    def event_ticks(self, truth: StepTruth, events: Mapping[str, wire.Deliveries],
                     nodes: NodeFaults | None = None) -> dict[str, bytes]:
         """Each host's event tick: the copies that arrived within the step for its agents
         that react to them (a host without any gets an empty one, and answers at once)."""
         paused = (nodes or NodeFaults()).paused
         out = {}
         for host in self.hosts:
-            deliveries = tuple(d for d in events.get(host, ())
-                               if not paused.intersection(d.to))
+            box = events.get(host, wire.Deliveries())
+            deliveries = tuple(d for d in box.items if not paused.intersection(box.to(d)))
             out[host] = wire.encode(wire.Tick(k=truth.k, t_ns=truth.t_ns, event=True,
+                                              receivers=box.receivers,
                                               deliveries=deliveries))
         return out
 

@@ -157,9 +157,9 @@ class CoSimulation:
                 return
             events = self.air.events(radio)
             arrival: dict[str, int] = {}
-            for deliveries in events.values():
-                for d in deliveries:
-                    for receiver in d.to:
+            for box in events.values():
+                for d in box.items:
+                    for receiver in box.to(d):
                         arrival[receiver] = max(arrival.get(receiver, 0), d.arrival_t_ns)
             ticks = self.roster.event_ticks(truth, events, nodes)
             more = collect_answers(self.transport.exchange(truth.k, ticks), self.roster,

@@ -212,8 +212,9 @@ def test_a_rogue_rsu_forges_a_green_light_and_slots_for_whom_it_hears() -> None:
     rogue, screen = (SecurityLayer(authority.host(vehicles=True)) for _ in range(2))
     rogue.enrol("v1", "car", 0)
     signed = rogue.sign("v1", list(outs[12].frames))
-    screen.screen([Delivery(arrival_t_ns=12 * STEP + 10**6, to=("v7",), frame=x)  # type: ignore[arg-type]
-                   for x in signed], {}, {"v7"})
+    box = f.by_index(Delivery(arrival_t_ns=12 * STEP + 10**6, to=("v7",), frame=x)  # type: ignore[arg-type]
+                     for x in signed)
+    screen.screen(box.receivers, box.items, {}, {"v7"})
     assert screen.report().verdicts == {"accepted": 1, "no_permission": 2}
 
 

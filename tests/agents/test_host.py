@@ -98,13 +98,14 @@ def test_each_agent_gets_only_its_own_inbox_in_delivery_order() -> None:
     host.handle(_tick(1, spawned=(f.spawn("v1"), f.spawn("v2")), states=_states("v1", "v2")))
     frames: list[AnyFrame] = [f.reservation(dest=("v1",), seq=i, t_ns=STEP) for i in range(3)]
     frames.append(f.signal_state(seq=3, t_ns=STEP))
-    deliveries = (
-        Delivery(arrival_t_ns=STEP + 1, to=("v1", "v2"), frame=frames[3]),
-        Delivery(arrival_t_ns=STEP + 2, to=("v1",), frame=frames[2]),
-        Delivery(arrival_t_ns=STEP + 3, to=("v1",), frame=frames[0]),
-        Delivery(arrival_t_ns=STEP + 4, to=("v2", "gone"), frame=frames[1]),
-    )
-    host.handle(_tick(2, states=_states("v1", "v2"), deliveries=deliveries))
+    box = f.by_index([
+        Delivery(arrival_t_ns=STEP + 1, to=("v1", "v2"), frame=frames[3]),  # type: ignore[arg-type]
+        Delivery(arrival_t_ns=STEP + 2, to=("v1",), frame=frames[2]),  # type: ignore[arg-type]
+        Delivery(arrival_t_ns=STEP + 3, to=("v1",), frame=frames[0]),  # type: ignore[arg-type]
+        Delivery(arrival_t_ns=STEP + 4, to=("v2", "gone"), frame=frames[1]),  # type: ignore[arg-type]
+    ])
+    host.handle(_tick(2, states=_states("v1", "v2"), receivers=box.receivers,
+                      deliveries=box.items))
     assert make.agents["v1"].inputs[-1].inbox == (frames[3], frames[2], frames[0])
     assert make.agents["v2"].inputs[-1].inbox == (frames[3], frames[1])
     assert make.agents["v1"].inputs[0].inbox == ()

@@ -10,7 +10,7 @@ from comms.channel import ChannelConfig, ChannelModel, FrameChannelConfig
 from comms.frames import Beacon, EvRequest, Frame, Reservation, SignalState
 from comms.medium import RECEIVER_LEFT, Medium, StepRadioLog
 from comms.radio import Radio
-from comms.wire import Delivery
+from comms.wire import Deliveries
 from tests import factories as f
 
 STEP = f.STEP_NS
@@ -29,12 +29,12 @@ def _beacon(radio: Radio, k: int, xy: tuple[float, float] = (0.0, 50.0)) -> Beac
                        length_m=5.0)
 
 
-def _received(due: dict[str, list[Delivery]]) -> dict[str, list[Frame]]:
+def _received(due: dict[str, Deliveries]) -> dict[str, list[Frame]]:
     """receiver -> frames, in the order the host would hand them over."""
     out: dict[str, list[Frame]] = {}
     for deliveries in due.values():
         for d in deliveries:
-            for rx in d.to:
+            for rx in deliveries.to(d):
                 out.setdefault(rx, []).append(d.frame)
     return out
 
@@ -205,8 +205,9 @@ def test_addressed_frames_reach_only_their_addressees() -> None:
     assert _received(due) == {"v1": [to_v1_v4], "v2": [to_v2], "v4": [to_v1_v4]}
     assert set(due) == {"h1", "h2"}
     # One Delivery per frame per host, listing that host's addressees.
-    assert sorted(d.to for d in due["h1"]) == [("v1",), ("v2",)]
-    assert [d.to for d in due["h2"]] == [("v4",)]
+    assert sorted(due["h1"].to(d) for d in due["h1"]) == [("v1",), ("v2",)]
+    assert [due["h2"].to(d) for d in due["h2"]] == [("v4",)]
+    assert due["h1"].receivers == ("v1", "v2")  # what a Delivery's `to` indexes
 
 
 def test_deliveries_per_host_are_ordered_by_arrival_sender_seq() -> None:
@@ -255,9 +256,9 @@ def _scenario_outcome(host_of: dict[str, str]) -> tuple[list, list, list]:
     log = StepRadioLog()
     for k in range(1, 40):
         for host, deliveries in sorted(medium.due(k, log).items()):
-            assert {host_of[rx] for d in deliveries for rx in d.to} == {host}
+            assert {host_of[rx] for d in deliveries for rx in deliveries.to(d)} == {host}
             for d in deliveries:
-                for rx in d.to:
+                for rx in deliveries.to(d):
                     received.append((k, rx, d.frame.sender_id, d.frame.seq, d.arrival_t_ns))
         if k == 20:
             medium.leave("v3")

@@ -10,7 +10,7 @@ from comms.frames import Beacon, EvRequest, Frame, Reservation, SignalState
 from comms.keyed_random import id_hash
 from comms.medium import RECEIVER_LEFT, Medium, StepRadioLog
 from comms.radio import Radio
-from comms.wire import Delivery
+from comms.wire import Deliveries, Delivery
 from tests import factories as f
 
 STEP = f.STEP_NS
@@ -62,20 +62,26 @@ class PlainMedium:
                 self.pending.setdefault(step, []).append(
                     (arrival, frame.sender_id, frame.seq, rx, frame))
 
-    def due(self, k: int, log: PlainLog) -> dict[str, list[Delivery]]:
-        out: dict[str, list[Delivery]] = {}
+    def due(self, k: int, log: PlainLog) -> dict[str, Deliveries]:
+        named: dict[str, list[tuple[int, tuple[str, ...], Frame]]] = {}
         for arrival, _, _, rx, frame in sorted(self.pending.pop(k, []), key=lambda p: p[:4]):
             if rx not in self.listeners:
                 log.dropped.append((frame, rx, RECEIVER_LEFT))
                 continue
             log.delivered.append((frame, rx, arrival))
-            mine = out.setdefault(self.listeners[rx][0], [])
-            if mine and mine[-1].frame is frame and mine[-1].arrival_t_ns == arrival:
-                mine[-1] = Delivery(arrival_t_ns=arrival, to=(*mine[-1].to, rx),
-                                    frame=frame)  # type: ignore[arg-type]
+            mine = named.setdefault(self.listeners[rx][0], [])
+            if mine and mine[-1][2] is frame and mine[-1][0] == arrival:
+                mine[-1] = (arrival, (*mine[-1][1], rx), frame)
             else:
-                mine.append(Delivery(arrival_t_ns=arrival, to=(rx,),
-                                     frame=frame))  # type: ignore[arg-type]
+                mine.append((arrival, (rx,), frame))
+        out = {}
+        for host, copies in named.items():  # receivers by their index among the host's
+            receivers = tuple(sorted({rx for _, to, _ in copies for rx in to}))
+            index = {rx: i for i, rx in enumerate(receivers)}
+            out[host] = Deliveries(receivers=receivers, items=tuple(
+                Delivery(arrival_t_ns=a, to=tuple(index[rx] for rx in to),
+                         frame=frame)  # type: ignore[arg-type]
+                for a, to, frame in copies))
         return out
 
 
@@ -104,8 +110,8 @@ def _traffic(medium: Medium | PlainMedium) -> tuple[list, list, list]:
     log: StepRadioLog | PlainLog = StepRadioLog() if isinstance(medium, Medium) else PlainLog()
     for k in range(1, 16):
         for host, deliveries in sorted(medium.due(k, log).items()):  # type: ignore[arg-type]
-            received += [(k, host, d.arrival_t_ns, d.to, d.frame.sender_id, d.frame.seq)
-                         for d in deliveries]
+            received += [(k, host, d.arrival_t_ns, deliveries.to(d), d.frame.sender_id,
+                          d.frame.seq) for d in deliveries]
         # Some vehicles are not in the network this step (no position): they send nothing.
         positions = {v: (rng.uniform(-250, 250), rng.uniform(-250, 250))
                      for v in [*model_ids, "ghost"] if rng.random() < 0.9

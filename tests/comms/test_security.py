@@ -41,7 +41,8 @@ def _verdicts(layer: SecurityLayer, frames: list[Frame], at_ns: int, to: tuple[s
     """Each frame's verdict, delivered one by one at at_ns."""
     out = []
     for frame in frames:
-        layer.screen([Delivery(arrival_t_ns=at_ns, to=to, frame=frame)], {}, set(to))  # type: ignore[arg-type]
+        box = f.by_index([Delivery(arrival_t_ns=at_ns, to=to, frame=frame)])  # type: ignore[arg-type]
+        layer.screen(box.receivers, box.items, {}, set(to))
         report = layer.report()
         out.extend(x.verdict for x in report.rejected)
         out.extend([p.ACCEPTED] * report.verdicts.get(p.ACCEPTED, 0))
@@ -143,9 +144,9 @@ def test_certificates_permit_only_their_stations_roles() -> None:
 def test_a_frame_is_checked_once_per_host_for_all_its_receivers() -> None:
     rsu, vehicles = _layers("signed")
     reservation = rsu.sign("itc", [f.reservation(dest=("a", "b", "c"), t_ns=S)])[0]
-    vehicles.screen([Delivery(arrival_t_ns=S + MS, to=("a", "b"), frame=reservation),  # type: ignore[arg-type]
-                     Delivery(arrival_t_ns=S + 2 * MS, to=("c",), frame=reservation)],  # type: ignore[arg-type]
-                    {}, {"a", "b", "c"})
+    box = f.by_index([Delivery(arrival_t_ns=S + MS, to=("a", "b"), frame=reservation),  # type: ignore[arg-type]
+                      Delivery(arrival_t_ns=S + 2 * MS, to=("c",), frame=reservation)])  # type: ignore[arg-type]
+    vehicles.screen(box.receivers, box.items, {}, {"a", "b", "c"})
     report = vehicles.report()
     assert report.verdicts == {p.ACCEPTED: 3}
     assert report.verified == 2  # the road-side unit's certificate, then the frame: once
@@ -172,10 +173,10 @@ def test_a_damaged_copy_that_still_decodes_is_screened(mode: str) -> None:
     rsu, vehicles = _layers(mode)
     unsigned = f.beacon("v1", seq=1, t_ns=S)
     signed = _signed(vehicles, f.beacon("v1", seq=2, t_ns=S))
-    copies = [Delivery(arrival_t_ns=S + MS, to=("itc",),
+    copies = [Delivery(arrival_t_ns=S + MS, to=(0,),
                        damaged=base64.b64encode(encode(x)).decode()) for x in (unsigned, signed)]
-    broken = Delivery(arrival_t_ns=S + MS, to=("itc",), damaged=damage(encode(signed)))
-    out = rsu.screen([*copies, broken], {}, {"itc"})
+    broken = Delivery(arrival_t_ns=S + MS, to=(0,), damaged=damage(encode(signed)))
+    out = rsu.screen(("itc",), [*copies, broken], {}, {"itc"})
     assert [d.frame for d in out[:1]] == [signed] and out[1:] == [broken]
     report = rsu.report()
     assert report.verdicts == {p.ACCEPTED: 1, p.UNSIGNED: 1}

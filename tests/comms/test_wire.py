@@ -60,8 +60,9 @@ def test_tick_round_trip() -> None:
         spawned=(f.spawn("v1"), f.spawn("ev1", station="ev", route=("E_in", "W_out"))),
         removed=("v0",),
         states=(f.state("v1"), f.state("ev1", lane_id="E_in_0", xy=(60.0, 0.0))),
+        receivers=("ev1", "v1"),
         deliveries=tuple(
-            wire.Delivery(arrival_t_ns=1_100_000_000 + i, to=("v1", "ev1"), frame=frame)
+            wire.Delivery(arrival_t_ns=1_100_000_000 + i, to=(0, 1), frame=frame)
             for i, frame in enumerate(EXAMPLES)
         ),
     )

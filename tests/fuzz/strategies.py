@@ -36,9 +36,10 @@ def seed_messages() -> dict[str, bytes]:
     tick = wire.Tick(
         k=3, t_ns=3 * STEP, spawned=(f.spawn("v2"), f.spawn("ev1", station="ev")),
         removed=("v9",), states=(f.state("v1"), f.state("ev1", lane_id="W_in_0")),
-        deliveries=tuple(wire.Delivery(arrival_t_ns=3 * STEP - 10**6, to=("v1", "itc"),
+        receivers=("itc", "v1"),
+        deliveries=tuple(wire.Delivery(arrival_t_ns=3 * STEP - 10**6, to=(0, 1),
                                        frame=x) for x in frames)  # type: ignore[arg-type]
-        + (wire.Delivery(arrival_t_ns=3 * STEP, to=("v1",),
+        + (wire.Delivery(arrival_t_ns=3 * STEP, to=(1,),
                          damaged=wire.damage(wire.encode(frames[0]))),),
         paused=("itc",), restart=("itc",), clock_offsets_ns={"v1": 5 * 10**6})
     done = wire.Done(host="vehicles", k=3, frames=wire.pack_frames(frames),  # type: ignore[arg-type]

@@ -196,8 +196,8 @@ def test_a_secured_host_refuses_mutated_signed_frames(mode: str, seed: int) -> N
         except msgspec.DecodeError:
             continue
         n += 1
-        out = itc.screen([wire.Delivery(arrival_t_ns=frame.send_t_ns + 10**6, to=("itc",),
-                                        frame=frame)],  # type: ignore[arg-type]
+        out = itc.screen(("itc",), [wire.Delivery(arrival_t_ns=frame.send_t_ns + 10**6,
+                                                  to=(0,), frame=frame)],  # type: ignore[arg-type]
                          {}, {"itc"})
         report = itc.report()
         assert sum(report.verdicts.values()) == 1
@@ -230,12 +230,12 @@ def test_every_controllers_hosts_take_any_decodable_frame(controller: str, seed:
         removed = ("v2",) if k == 60 else ()
         for host, to in ((itc, ("itc",)), (vehicles, tuple(on))):
             deliveries = tuple(
-                wire.Delivery(arrival_t_ns=t - rng.randrange(STEP), to=to,
+                wire.Delivery(arrival_t_ns=t - rng.randrange(STEP), to=tuple(range(len(to))),
                               frame=random_frame(rng) if rng.random() < 0.5  # type: ignore[arg-type]
                               else plausible_frame(rng, t, k))
                 for _ in range(rng.randrange(6)))
             fed += len(deliveries)
-            tick = wire.Tick(k=k, t_ns=t, deliveries=deliveries,
+            tick = wire.Tick(k=k, t_ns=t, receivers=tuple(sorted(to)), deliveries=deliveries,
                              spawned=spawned if host is vehicles else (),
                              removed=removed if host is vehicles else (),
                              states=tuple(s for v in on if host is vehicles

@@ -66,8 +66,9 @@ class _Junction:
             if self.vehicles is not None:
                 sent = self.vehicles.sign("x9", sent)
             deliveries = tuple(Delivery(arrival_t_ns=(k + 1) * STEP - 98 * f.NS_PER_MS,
-                                        to=("itc",), frame=x) for x in sent)  # type: ignore[arg-type]
-            done = self.host.handle(Tick(k=k + 1, t_ns=(k + 1) * STEP, deliveries=deliveries))
+                                        to=(0,), frame=x) for x in sent)  # type: ignore[arg-type]
+            done = self.host.handle(Tick(k=k + 1, t_ns=(k + 1) * STEP, receivers=("itc",),
+                                         deliveries=deliveries))
             self.acks += [x for x in unpack_frames(done.frames) if isinstance(x, EvAck)]
             if not isinstance(done.security, msgspec.UnsetType):
                 for verdict, n in done.security.verdicts.items():
