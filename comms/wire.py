@@ -127,11 +127,6 @@ class Tick(msgspec.Struct, frozen=True, kw_only=True):
     restart: tuple[str, ...] = ()
     clock_offsets_ns: dict[str, int] = {}
 
-    def __post_init__(self) -> None:
-        n = len(self.receivers)
-        if any(d.to and max(d.to) >= n for d in self.deliveries):
-            raise ValueError(f"a delivery to a receiver beyond the tick's {n} receivers")
-
 
 class SetSpeed(msgspec.Struct, frozen=True, kw_only=True, tag=True):
     """Hold a speed (SUMO still keeps safe car following); speed < 0 gives control back."""
@@ -266,7 +261,14 @@ def encode(message: msgspec.Struct) -> bytes:
 
 
 def decode_tick(data: bytes) -> Tick:
-    return _tick_decoder.decode(data)
+    """A Tick; raises msgspec.ValidationError (a DecodeError) if a delivery's receiver is
+    beyond its receivers."""
+    tick = _tick_decoder.decode(data)
+    top = max(map(max, filter(None, (d.to for d in tick.deliveries))), default=-1)
+    if top >= len(tick.receivers):
+        raise msgspec.ValidationError(f"a delivery to receiver {top} of a tick of "
+                                      f"{len(tick.receivers)} receivers")
+    return tick
 
 
 def decode_done(data: bytes) -> Done:

@@ -204,3 +204,16 @@ def test_a_damaged_copy_never_decodes_wherever_the_damage(frame: Frame) -> None:
     assert alone > 0  # "dest" is a key with a default: its damage went unseen
     with pytest.raises(msgspec.DecodeError):
         wire.decode_frame(base64.b64decode(wire.damage(data)))
+
+
+def test_a_delivery_names_its_receivers_by_index_and_beyond_them_does_not_decode() -> None:
+    frame = f.beacon("v9")
+    tick = wire.Tick(k=1, t_ns=10**8, receivers=("ev1", "v1", "v2"),
+                     deliveries=(wire.Delivery(arrival_t_ns=10**8, to=(0, 2),
+                                               frame=frame),))  # type: ignore[arg-type]
+    back = wire.decode_tick(wire.encode(tick))
+    assert wire.names_of(back.receivers, back.deliveries[0]) == ("ev1", "v2")
+    assert b'"to":[0,2]' in wire.encode(tick)  # no receiver's id per copy
+    for bad in (b'"to":[0,3]', b'"to":[-1]'):
+        with pytest.raises(msgspec.ValidationError):
+            wire.decode_tick(wire.encode(tick).replace(b'"to":[0,2]', bad))
