@@ -3,7 +3,7 @@
 Every host of a run has a key of its own (32 random bytes), known to it and to the
 driver only. Each message of the clock carries, in its Zenoh attachment, the proof
 
-    attachment = NONCE ":" hex(HMAC-SHA256(key, "vtl/6" LF KIND LF RUN_ID LF HOST LF NONCE LF BODY))
+    attachment = NONCE ":" hex(HMAC-SHA256(key, "vtl/7" LF KIND LF RUN_ID LF HOST LF NONCE LF BODY))
 
 where BODY is the message's payload as sent (its JSON bytes), KIND says what it is
 (`tick`, `done`, `ready`, `setup`), HOST is the host it is for or from, and NONCE the
@@ -30,7 +30,7 @@ import stat
 from pathlib import Path
 
 KEY_BYTES = 32
-VERSION = b"vtl/6"  # the protocol whose messages these proofs are for
+VERSION = b"vtl/7"  # the protocol whose messages these proofs are for
 
 TICK = "tick"
 DONE = "done"

@@ -27,20 +27,20 @@ from pathlib import Path
 
 import zenoh
 
-PROTOCOL = 6
+PROTOCOL = 7
 NS_PER_S = 1_000_000_000
 LISTENS = ["Beacon", "EvRequest", "EvClear"]  # what vtl's ITC listens to (radio load alike)
 
 
 class Prover:
-    """The proofs of docs/wire.md: NONCE ":" hex(HMAC-SHA256(key, "vtl/6" LF KIND LF RUN LF
+    """The proofs of docs/wire.md: NONCE ":" hex(HMAC-SHA256(key, "vtl/7" LF KIND LF RUN LF
     HOST LF NONCE LF BODY)) in a message's attachment."""
 
     def __init__(self, key: bytes, host: str) -> None:
         self.key, self.host = key, host
 
     def proof(self, kind: str, run_id: str, nonce: str, body: bytes) -> bytes:
-        head = "\n".join(("vtl/6", kind, run_id, self.host, nonce, "")).encode()
+        head = "\n".join(("vtl/7", kind, run_id, self.host, nonce, "")).encode()
         return f"{nonce}:{hmac.new(self.key, head + body, hashlib.sha256).hexdigest()}".encode()
 
     def nonce(self, kind: str, run_id: str, body: bytes, attachment: zenoh.ZBytes | None,
