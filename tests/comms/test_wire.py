@@ -60,8 +60,9 @@ def test_tick_round_trip() -> None:
         spawned=(f.spawn("v1"), f.spawn("ev1", station="ev", route=("E_in", "W_out"))),
         removed=("v0",),
         states=(f.state("v1"), f.state("ev1", lane_id="E_in_0", xy=(60.0, 0.0))),
+        receivers=("ev1", "v1"),
         deliveries=tuple(
-            wire.Delivery(arrival_t_ns=1_100_000_000 + i, to=("v1", "ev1"), frame=frame)
+            wire.Delivery(arrival_t_ns=1_100_000_000 + i, to=(0, 1), frame=frame)
             for i, frame in enumerate(EXAMPLES)
         ),
     )
@@ -203,3 +204,16 @@ def test_a_damaged_copy_never_decodes_wherever_the_damage(frame: Frame) -> None:
     assert alone > 0  # "dest" is a key with a default: its damage went unseen
     with pytest.raises(msgspec.DecodeError):
         wire.decode_frame(base64.b64decode(wire.damage(data)))
+
+
+def test_a_delivery_names_its_receivers_by_index_and_beyond_them_does_not_decode() -> None:
+    frame = f.beacon("v9")
+    tick = wire.Tick(k=1, t_ns=10**8, receivers=("ev1", "v1", "v2"),
+                     deliveries=(wire.Delivery(arrival_t_ns=10**8, to=(0, 2),
+                                               frame=frame),))  # type: ignore[arg-type]
+    back = wire.decode_tick(wire.encode(tick))
+    assert wire.names_of(back.receivers, back.deliveries[0]) == ("ev1", "v2")
+    assert b'"to":[0,2]' in wire.encode(tick)  # no receiver's id per copy
+    for bad in (b'"to":[0,3]', b'"to":[-1]'):
+        with pytest.raises(msgspec.ValidationError):
+            wire.decode_tick(wire.encode(tick).replace(b'"to":[0,2]', bad))
