@@ -15,8 +15,9 @@ from typing import Annotated
 
 import msgspec
 
+from agents.heard_lights import HeardLights, is_newer
 from agents.junction import Crossing, JunctionKnowledge
-from agents.virtual_light import HELD, VtlPicConfig
+from agents.virtual_light import VtlPicConfig
 from comms.agent import StepInput, StepOutput
 from comms.frames import Beacon, Frame, Reservation, SignalState, StationType
 from comms.kinematics import (
@@ -119,6 +120,8 @@ class VehicleAgent:
         self._void_rev = -1  # reservations up to this revision were given up
         self.reservation_required = crossing == "reservation"
         self._light_timeout_ns = s_to_ns(config.vtl_pic.light_timeout_s)
+        self.lights = HeardLights(junction.tls_id, self._light_timeout_ns)
+        self._vetoed: frozenset[int] = frozenset()  # links held yellow: two lights disagree
         self._displayed: str | None = None  # what it last said its display shows
         self._modes_sent = False
         self._in_failsafe = False
@@ -139,8 +142,9 @@ class VehicleAgent:
 
     def receive(self, frame: Frame, state: VehicleState | None = None, t_ns: int = 0) -> None:
         if isinstance(frame, SignalState):
-            if frame.tls_id == self.junction.tls_id and _newer(frame, self.signal):
+            if frame.tls_id == self.junction.tls_id and is_newer(frame, self.signal):
                 self.signal = frame
+            self.lights.heard(frame)
         elif (
             isinstance(frame, Reservation)
             and self.agent_id in frame.dest
@@ -285,24 +289,15 @@ class VehicleAgent:
         return self.limits.cap_mps(self.junction.lane_speeds_mps.get(lane_id, 0.0))
 
     # -- under a virtual light (vtl-pic) ---------------------------------------------
-    def light_state(self, t_ns: int) -> tuple[str, int] | None:
-        """(link states, time of the next change) of the light it obeys: the newest it has
-        heard, while it is live (heard within light_timeout_s); None when it has none."""
-        heard = self.signal
-        if heard is None or t_ns - heard.send_t_ns > self._light_timeout_ns:
-            return None
-        return heard.state, heard.next_change_t_ns
+    def own_light(self, t_ns: int) -> str | None:
+        """The states of the light it runs itself (vtl-pic, while it leads); None here."""
+        return None
 
     def display(self, t_ns: int) -> str:
-        """What its in-vehicle display shows now: the light it obeys, a green whose
-        announced end has passed (no newer frame heard) shown as the yellow it has turned
-        into by then; "" when it has no live light."""
-        light = self.light_state(t_ns)
-        if light is None:
-            return ""
-        shown, ends_ns = light
-        if ends_ns != HELD and t_ns >= ends_ns:
-            shown = shown.replace("G", "y").replace("g", "y")
+        """What its in-vehicle display shows now (agents.heard_lights): the newest live
+        light it heard, or the one it runs; a green held yellow where two live lights
+        disagree on it, or whose announced end has passed; "" when it has no live light."""
+        shown, self._vetoed = self.lights.display(t_ns, self.own_light(t_ns))
         return shown
 
     def without_light(self, t_ns: int, shown: str) -> bool:
@@ -312,19 +307,24 @@ class VehicleAgent:
     def _show(self, step: StepInput, state: VehicleState, out: StepOutput) -> None:
         """Under a virtual light: say what its display shows when that changes (the run
         makes SUMO's signal head show each lane's front vehicle's display: it stops at its
-        red, as at a light), and count a halt before the line with no live light."""
+        red, as at a light), and count a halt before the line with no live light, or with
+        its own link held because two live lights disagree on it."""
         shown = self.display(step.t_ns)
         if shown != self._displayed:
             self._displayed = shown
             out.commands.append(SetDisplay(vehicle_id=self.agent_id, state=shown))
         d = state.dist_to_stop_m
-        if d < 0 or not self.without_light(step.t_ns, shown):
+        held = self._vetoed and self.junction.link_of(
+            state.lane_id, self.next_edge(state)) in self._vetoed
+        if d < 0 or not (held or self.without_light(step.t_ns, shown)):
             self._failsafe_counted = False
         elif (state.speed_mps < _HALT_MPS and d <= _STOPPED_AT_LINE_M
               and not self._failsafe_counted):
             self._failsafe_counted = True  # one stop per episode without a live light
-            out.logs.append(AgentLog(agent_id=self.agent_id, topic="failsafe", data={
-                "dist_m": d, "had_light": self.signal is not None}))
+            data: dict[str, object] = {"dist_m": d, "had_light": self.signal is not None}
+            if held:
+                data["lights_disagree"] = True
+            out.logs.append(AgentLog(agent_id=self.agent_id, topic="failsafe", data=data))
 
     def next_edge(self, state: VehicleState) -> str:
         return self._intent(state.lane_id)[0]
@@ -374,10 +374,3 @@ class VehicleAgent:
             reservation_rev=res.revision if (res := self.valid_reservation(t_ns)) else -1,
         )
 
-
-def _newer(frame: SignalState, known: SignalState | None) -> bool:
-    """Whether a light frame is newer than the one known: a later send time; of two sent
-    at once, the smaller sender's (the rule by which two leaders settle)."""
-    if known is None:
-        return True
-    return (frame.send_t_ns, known.sender_id) > (known.send_t_ns, frame.sender_id)

@@ -131,6 +131,14 @@ class VirtualLight:
         self.ends_ns = HELD if held else t_ns + s_to_ns(cfg.green_s)
         return True
 
+    def end_green(self, t_ns: int) -> bool:
+        """End a green now, through yellow and all-red, towards the next green of the cycle
+        (the light lost to another one). False when it shows no green."""
+        if self.color != "G":
+            return False
+        self._to_yellow(t_ns, self.plan.after(self.target))
+        return True
+
     def _to_yellow(self, t_ns: int, target: str) -> None:
         self.shown = yellow_towards(self.shown, self.plan.greens[target])
         self.color, self.target = "y", target

@@ -10,13 +10,17 @@ gets red leads (ties by distance to the stop line, then id). The leader runs the
 static cycle (`agents.virtual_light`), answers EvRequests with EvAck, pre-empts for
 EVs, and broadcasts SignalState; it hands the role over when its own approach
 turns green or when it leaves, to the front vehicle of a red approach, and lets go
-once it hears the successor broadcast.
+once it hears the successor broadcast. When two lights are live (leaders that did not
+hear each other), the leaders settle which stays (`settle`: a start-up yields, then a
+light that lets something go wins, then the smaller id), and each car holds a green
+that another live light does not show (agents.heard_lights).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+from agents.heard_lights import grants, shown_at, starting_up
 from agents.junction import JunctionKnowledge
 from agents.ldm import BeaconTable, DictNeighbours, TableNeighbours
 from agents.vehicle import VehicleAgent, VehicleAgentConfig
@@ -63,6 +67,35 @@ def successor(plan: LightPlan, candidates: list[Candidate], target: str, me: str
     return red.vehicle_id if red else None
 
 
+KEEP, YIELD, END_GREEN, ANSWER = "keep", "yield", "end_green", "answer"
+
+
+def settle(me: str, starting: bool, shown: str, other: SignalState) -> str:
+    """What a leader does on hearing another car's light (not its own hand-over): two
+    lights are live, and only one may stay.
+
+    A light still in its start-up has let nothing go: it yields to any light past its
+    start-up, and of two start-ups the smaller sender's stays. A light past its start-up
+    never yields to a start-up; it answers at once (the newcomer then hears it and
+    yields). Of two lights past their start-up, one that lets nothing go now yields to
+    one that does: its cars are held at their lines already. Otherwise the smaller
+    sender's stays; a larger one that shows a green the other does not show ends it
+    through yellow and all-red first (its cars stop if they can), and yields once it
+    lets nothing go.
+    """
+    other_starting = starting_up(other.state)
+    if starting:
+        return YIELD if not other_starting or other.sender_id < me else KEEP
+    if other_starting:
+        return ANSWER
+    mine, theirs = grants(shown), grants(other.state)
+    if mine != theirs:
+        return YIELD if theirs else KEEP
+    if other.sender_id > me:
+        return KEEP
+    return END_GREEN if mine and other.state != shown else YIELD
+
+
 @dataclass
 class _Ev:
     edge: str
@@ -93,6 +126,9 @@ class VtlPicRole:
         self._last_light_ns = start_t_ns  # newest SignalState heard (or the car's start)
         self._last_spat_ns: int | None = None
         self._last_in_zone_ns: int | None = None  # the newest step it was in the zone
+        self._starting = False  # its light is fresh and has shown no green yet
+        self._end_green = False  # it lost to another light: end its green at once
+        self._yielded_to: str | None = None  # the light it last yielded to (for the log)
 
     # -- listening ------------------------------------------------------------------
     def receive(self, frame: Frame) -> None:
@@ -138,12 +174,21 @@ class VtlPicRole:
             return  # the former leader repeating its hand-over to us
         if s.sender_id == self.successor and s.leader_id == s.sender_id:
             self._step_down()  # the successor runs the light now
-        elif s.sender_id < self.agent_id:
-            self._step_down()  # two lights: the one of the smaller id stays
+            return
+        verdict = settle(self.agent_id, self._starting, self.light.shown, s)
+        if verdict == YIELD:
+            self._step_down()
+            self._yielded_to = s.sender_id
+        elif verdict == END_GREEN:
+            self._end_green = True
+        elif verdict == ANSWER:
+            self._last_spat_ns = None  # broadcast at its next step
 
     def _step_down(self) -> None:
         self.light = None
         self.successor = None
+        self._starting = False
+        self._end_green = False
 
     def _ev_done(self, ev_id: str) -> None:
         self.evs.pop(ev_id, None)
@@ -189,6 +234,9 @@ class VtlPicRole:
         self._forget(t_ns)
         requests, self._new_requests = self._new_requests, []
         handed, self._handed = self._handed, None
+        if self._yielded_to is not None:
+            logs.append(self._log("yield", {"to": self._yielded_to}))
+            self._yielded_to = None
         if self.light is None and handed is not None:
             self.light = VirtualLight.adopt(self.plan, handed)
             if self.light is not None:
@@ -204,7 +252,13 @@ class VtlPicRole:
             for r in requests
         ]
         light = self.light
-        changed = light.advance(t_ns, self.first_ev())
+        ended = self._end_green and light.end_green(t_ns)
+        if ended:
+            logs.append(self._log("end_green", {}))
+        self._end_green = False
+        changed = light.advance(t_ns, self.first_ev()) or ended
+        if light.color == "G":
+            self._starting = False
         if not self._hand_over(own, changed, logs):
             logs.append(self._log("let_go", {"reason": "no successor"}))
             self._step_down()
@@ -238,6 +292,7 @@ class VtlPicRole:
         if leader != self.agent_id and dead_ns < grace:
             return
         self.light = VirtualLight.fresh(self.plan, t_ns, self.first_ev() or green)
+        self._starting = True
         self._last_spat_ns = None
         logs.append(self._log("elected", {"green": green, "elected": leader,
                                           "view": len(self.neighbours)}))
@@ -267,7 +322,8 @@ class VtlPicVehicle(VehicleAgent):
     """A car at a vtl-pic junction: beacons, hears its neighbours, leads when elected.
 
     It obeys the light it knows itself (agents.vehicle, crossing "virtual-light"): the
-    newest it has heard, or the one it runs while it leads. A leader whose own approach
+    newest it has heard, or the one it runs while it leads, held yellow where another
+    live light it heard disagrees (agents.heard_lights). A leader whose own approach
     has turned green and that has named a successor keeps its own approach red until it
     hears the successor's light: the others obey the light they hear, so a leader goes
     only on a light that reaches them too, or when nobody waits on a red approach.
@@ -297,13 +353,14 @@ class VtlPicVehicle(VehicleAgent):
         super().receive(frame, state, t_ns)
         self.role.receive(frame)
 
-    def light_state(self, t_ns: int) -> tuple[str, int] | None:
+    def own_light(self, t_ns: int) -> str | None:
         """The light it runs while it leads (with its own green held back while it hands
-        over), else the newest it has heard."""
+        over; a green past its announced end as yellow), else None: it shows the light it
+        heard."""
         light = self.role.light
         if light is None:
             self._holding_since_ns = None
-            return super().light_state(t_ns)
+            return None
         shown = light.shown
         if self.role.successor is not None and any(c in "Gg" for c in shown):
             shown = "".join("r" if c in "Gg" else c for c in shown)
@@ -311,7 +368,7 @@ class VtlPicVehicle(VehicleAgent):
                 self._holding_since_ns = t_ns
         else:
             self._holding_since_ns = None
-        return shown, light.ends_ns
+        return shown_at(shown, light.ends_ns, t_ns)
 
     def without_light(self, t_ns: int, shown: str) -> bool:
         """Also when, handing over, it has waited for its successor's light for longer

@@ -7,7 +7,18 @@ from agents.host import AgentHost
 from agents.junction import JunctionKnowledge
 from agents.vehicle import VehicleAgentConfig
 from agents.virtual_light import LightPlan, VirtualLight, VtlPicConfig
-from agents.vtl_pic import Candidate, VtlPicRole, VtlPicVehicle, elect, successor
+from agents.vtl_pic import (
+    ANSWER,
+    END_GREEN,
+    KEEP,
+    YIELD,
+    Candidate,
+    VtlPicRole,
+    VtlPicVehicle,
+    elect,
+    settle,
+    successor,
+)
 from comms.agent import StepInput
 from comms.frames import EvAck, Frame, SignalState
 from comms.radio import Radio
@@ -157,6 +168,60 @@ def test_of_two_lights_the_smaller_id_stays() -> None:
     a.step(31 * STEP, sb)
     b.step(31 * STEP, sa)
     assert a.role.light is not None and b.role.light is None
+
+
+def _frame(sender: str, t_ns: int, state: str, leader: str | None = None) -> SignalState:
+    return SignalState(sender_id=sender, station_type="car", seq=t_ns // STEP, send_t_ns=t_ns,
+                       pos_x_m=0.0, pos_y_m=30.0, tls_id="C", state=state, phase=0,
+                       next_change_t_ns=t_ns + 20 * S, leader_id=leader or sender)
+
+
+def test_settle_two_lights() -> None:
+    green, start_up = f.NS_GREEN, "y" * 12
+    # A light in its start-up has let nothing go: it yields to any established light,
+    # even one between its greens; of two start-ups the smaller sender's stays.
+    assert settle("b", True, start_up, _frame("z", 0, f.ALL_RED)) == YIELD
+    assert settle("b", True, start_up, _frame("a", 0, start_up)) == YIELD
+    assert settle("b", True, start_up, _frame("c", 0, start_up)) == KEEP
+    # An established light never yields to a start-up, whatever the ids: it answers.
+    assert settle("b", False, green, _frame("a", 0, start_up)) == ANSWER
+    assert settle("b", False, f.ALL_RED, _frame("a", 0, start_up)) == ANSWER
+    # One that lets nothing go yields to one that does, whatever the ids, and not back.
+    assert settle("a", False, f.ALL_RED, _frame("z", 0, f.EW_GREEN)) == YIELD
+    assert settle("z", False, f.EW_GREEN, _frame("a", 0, f.ALL_RED)) == KEEP
+    # Both green: the smaller sender's stays; a larger one with a conflicting green
+    # ends it first, one with the same light (a copy) goes at once.
+    assert settle("a", False, green, _frame("b", 0, f.EW_GREEN)) == KEEP
+    assert settle("b", False, green, _frame("a", 0, f.EW_GREEN)) == END_GREEN
+    assert settle("b", False, green, _frame("a", 0, green)) == YIELD
+    assert settle("b", False, f.ALL_RED, _frame("a", 0, f.NS_YELLOW)) == YIELD
+
+
+def test_an_established_leader_answers_a_start_up_which_then_yields() -> None:
+    old = Car("b", "N_in", 20.0)
+    old.role.light = VirtualLight(PLAN, f.EW_GREEN, "G", "EW", 200 * STEP)
+    old.step(100 * STEP)  # its broadcast of the second
+    newcomer = Car("a", "E_in", 50.0)
+    (start_up,) = _signals(newcomer.step(101 * STEP))  # it heard no light for 3 s
+    assert start_up.state == "y" * 12
+    (answer,) = _signals(old.step(102 * STEP, start_up))  # at once, not at 110
+    assert answer.state == f.EW_GREEN and old.role.light is not None
+    assert newcomer.step(103 * STEP, answer) == []
+    assert newcomer.role.light is None and newcomer.events() == ["elected", "yield"]
+
+
+def test_a_leader_that_loses_with_a_conflicting_green_ends_it_then_yields() -> None:
+    loser = Car("b", "N_in", 20.0)
+    loser.role.light = VirtualLight(PLAN, f.NS_GREEN, "G", "NS", 300 * STEP)
+    winner = _frame("a", 99 * STEP, f.EW_GREEN)
+    (sig,) = _signals(loser.step(100 * STEP, winner))
+    assert sig.state == f.NS_YELLOW and loser.role.light is not None
+    assert loser.events() == ["end_green"]
+    for k in range(101, 131):  # 3 s of yellow, then all red
+        loser.step(k * STEP)
+    assert loser.role.light.shown == f.ALL_RED
+    loser.step(131 * STEP, _frame("a", 130 * STEP, f.EW_GREEN))
+    assert loser.role.light is None and loser.events() == ["end_green", "yield"]
 
 
 # -- EV priority -----------------------------------------------------------------------
