@@ -40,6 +40,10 @@ class VtlPicConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
     # A vehicle that sees another as the rightful leader starts a light itself when none
     # has been heard for light_timeout_s + this (the other may not see it the same way).
     election_grace_s: NonNegative = 1.0
+    # A car whose newest light came from a car still beaconing from the zone (its leader
+    # is alive: the light is more likely lost on the way than gone) waits this much longer
+    # before it elects; each election that was not needed starts a second light.
+    election_hold_s: NonNegative = 6.0
     neighbour_timeout_s: Positive = 1.0  # forget a neighbour not heard for this long
     # A car takes the cars' beacons in only while its view can matter (docs/baselines.md):
     # from this far before the zone (or twice neighbour_timeout_s of travel at its own

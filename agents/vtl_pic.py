@@ -124,6 +124,7 @@ class VtlPicRole:
         self._new_requests: list[EvRequest] = []
         self._handed: SignalState | None = None  # a hand-over to this car, not yet taken
         self._last_light_ns = start_t_ns  # newest SignalState heard (or the car's start)
+        self._light_from: str | None = None  # the sender of the newest SignalState heard
         self._last_spat_ns: int | None = None
         self._last_in_zone_ns: int | None = None  # the newest step it was in the zone
         self._starting = False  # its light is fresh and has shown no green yet
@@ -165,7 +166,9 @@ class VtlPicRole:
     def _signal(self, s: SignalState) -> None:
         if s.tls_id != self.plan.tls_id or s.sender_id == self.agent_id:
             return
-        self._last_light_ns = max(self._last_light_ns, s.send_t_ns)
+        if s.send_t_ns >= self._last_light_ns:
+            self._last_light_ns = s.send_t_ns
+            self._light_from = s.sender_id
         if self.light is None:
             if s.leader_id == self.agent_id:
                 self._handed = s
@@ -282,8 +285,12 @@ class VtlPicRole:
     def _maybe_start(self, t_ns: int, own: VehicleState, logs: list[AgentLog]) -> None:
         """No light is heard and this car is in the zone: elect, and lead if elected."""
         dead_ns = t_ns - self._last_light_ns
-        if not self._in_zone(own) or dead_ns < s_to_ns(self.cfg.light_timeout_s):
+        cfg = self.cfg
+        if not self._in_zone(own) or dead_ns < s_to_ns(cfg.light_timeout_s):
             return
+        if (self._light_from in self.neighbours
+                and dead_ns < s_to_ns(cfg.light_timeout_s + cfg.election_hold_s)):
+            return  # its leader still beacons from the zone: the light is lost, not gone
         won = elect(self.plan, self.candidates(own))
         if won is None:
             return

@@ -119,6 +119,25 @@ def test_a_car_outside_the_zone_or_hearing_a_light_does_not_start_one() -> None:
     assert near.step(40 * STEP) == []  # the light was heard 2 s ago: it is alive
 
 
+def test_a_car_whose_leader_still_beacons_waits_longer_before_it_elects() -> None:
+    """The light's frames are lost, its leader's beacons are not: no second light yet."""
+    car = Car("a", "E_in", 30.0)  # the front car: it would lead itself
+    light = SignalState(sender_id="x", station_type="car", seq=0, send_t_ns=0, pos_x_m=0.0,
+                        pos_y_m=50.0, tls_id="C", state=f.NS_GREEN, phase=0,
+                        next_change_t_ns=60 * STEP, leader_id="x")
+    car.role.receive(light)
+    k = 1
+    while k < 200 and not _signals(car.step(k * STEP)):
+        car.role.receive(_beacon("x", "N_in", 40.0, k * STEP, seq=k))
+        k += 1
+    assert k == 90  # light_timeout_s 3 + election_hold_s 6
+    # x's beacons stop too (it is gone): the usual 3 s.
+    other = Car("b", "E_in", 30.0)
+    other.role.receive(light)
+    other.role.receive(_beacon("x", "N_in", 40.0, 0))
+    assert not _signals(other.step(29 * STEP)) and _signals(other.step(30 * STEP))
+
+
 def test_a_car_that_sees_another_as_leader_waits_the_grace_then_starts() -> None:
     car = Car("a", "N_in", 30.0)  # front of N-S: N-S gets green, the E-W car should lead
     car.role.receive(_beacon("b", "E_in", 60.0, 29 * STEP))
