@@ -122,3 +122,20 @@ def test_cars_that_never_hear_the_light_stop_before_the_line_and_are_counted(
     assert crossed == set()  # not one vehicle past its stop line
     sent, _ = _sent(deaf)
     assert sent["SignalState"] > 0  # the lights ran; nobody heard them
+
+
+def test_under_burst_loss_second_lights_start_settle_and_nothing_collides(
+        smoke_run: Callable[..., CliRun]) -> None:
+    """Gilbert-Elliott loss, 20 % in 1 s bursts (the fault study's case): cars that miss
+    the light elect and start second lights, which yield to the running one (a start-up
+    lets nothing go); no collision, and the stops for want of a light are counted."""
+    run = smoke_run("--controller", "vtl-pic", "--set", "drain_s=40", "--set",
+                    'faults=[{kind = "gilbert_elliott", mean_loss = 0.2, mean_burst_s = 1.0}]')
+    events: Counter[str] = Counter()
+    for topic, record, _ in iter_records(run.mcap):
+        if topic == "/agents/log":
+            events.update(str(log.data["event"]) for log in record.logs  # type: ignore[attr-defined]
+                          if log.topic == "vtl_pic")
+    assert events["elected"] > 1 and events["yield"] > 0
+    assert run.summary["collisions"] == 0
+    assert run.summary["failsafe_stops"] > 0 and run.summary["arrived"] > 0
