@@ -62,6 +62,11 @@ class _Attack(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=T
     def kind(self) -> str:
         return str(type(self).__struct_config__.tag)
 
+    @property
+    def ghost_count(self) -> int:
+        """How many ghost names ("<id>~<j>", j from 1) it sends under."""
+        return 0
+
 
 class ConstPos(_Attack, frozen=True, kw_only=True, tag="const_pos"):
     """Its beacons claim one position (network coordinates); unset, where it was when
@@ -98,6 +103,26 @@ class ConstSpeed(_Attack, frozen=True, kw_only=True, tag="const_speed"):
     speed_mps: NonNegative | None = None
 
 
+class ConstSpeedOffset(_Attack, frozen=True, kw_only=True, tag="const_speed_offset"):
+    """Its beacons claim its speed plus a fixed offset (at least 0)."""
+
+    dv_mps: float = 5.0
+
+
+class RandomSpeed(_Attack, frozen=True, kw_only=True, tag="random_speed"):
+    """Each beacon claims a speed drawn anew, uniform in [0, max_speed_mps] (F2MD's
+    plausible maximum: 40 m/s)."""
+
+    max_speed_mps: Positive = 40.0
+
+
+class RandomSpeedOffset(_Attack, frozen=True, kw_only=True, tag="random_speed_offset"):
+    """Each beacon claims its speed plus an offset drawn anew, uniform in
+    [-max_offset_mps, max_offset_mps] (at least 0)."""
+
+    max_offset_mps: Positive = 5.0
+
+
 class EventualStop(_Attack, frozen=True, kw_only=True, tag="eventual_stop"):
     """From the window's start its beacons claim it stopped where it was then: that
     position, lane and distance to the line, speed and acceleration 0."""
@@ -107,6 +132,24 @@ class DataReplay(_Attack, frozen=True, kw_only=True, tag="data_replay"):
     """It listens to beacons, takes the first vehicle it hears as its target (of those
     heard first, the smallest id) and sends under its own name what the target's newest
     beacon said (position, heading, speed, lane, distance, intent, length)."""
+
+
+class Disruptive(_Attack, frozen=True, kw_only=True, tag="disruptive"):
+    """It listens to beacons, and each of its beacons claims, under its own name, what the
+    newest beacon of a neighbour drawn anew (of those heard within the last second) said."""
+
+
+class DataReplaySybil(_Attack, frozen=True, kw_only=True, tag="data_replay_sybil"):
+    """data_replay under pseudonyms: its beacons claim what its target's newest beacon
+    said, each under one of `pseudonyms` ghost names ("<id>~<j>"), the next every
+    pseudonym_s; under its own name it is silent."""
+
+    pseudonyms: PositiveInt = 5
+    pseudonym_s: Positive = 1.0
+
+    @property
+    def ghost_count(self) -> int:
+        return self.pseudonyms
 
 
 class DelayedMessages(_Attack, frozen=True, kw_only=True, tag="delayed_messages"):
@@ -123,6 +166,41 @@ class DenialOfService(_Attack, frozen=True, kw_only=True, tag="dos"):
     rate_factor: Annotated[int, msgspec.Meta(ge=2)] = 4
 
 
+class DosRandom(_Attack, frozen=True, kw_only=True, tag="dos_random"):
+    """Flooding with random data: each beacon goes out rate_factor times, each copy
+    claiming a position drawn in a disk of radius_m around the junction's centre and a
+    speed in [0, max_speed_mps]."""
+
+    rate_factor: Annotated[int, msgspec.Meta(ge=2)] = 4
+    radius_m: Positive = 300.0
+    max_speed_mps: Positive = 40.0
+
+
+class DosDisruptive(_Attack, frozen=True, kw_only=True, tag="dos_disruptive"):
+    """Flooding with neighbours' data: each beacon goes out rate_factor times, each copy
+    claiming what a neighbour drawn anew last said (as `disruptive`)."""
+
+    rate_factor: Annotated[int, msgspec.Meta(ge=2)] = 4
+
+
+class DosRandomSybil(DosRandom, frozen=True, kw_only=True, tag="dos_random_sybil"):
+    """dos_random whose extra copies go out under ghost names: copy j (1 to
+    rate_factor - 1) as "<id>~<j>"."""
+
+    @property
+    def ghost_count(self) -> int:
+        return self.rate_factor - 1
+
+
+class DosDisruptiveSybil(DosDisruptive, frozen=True, kw_only=True,
+                         tag="dos_disruptive_sybil"):
+    """dos_disruptive whose extra copies go out under ghost names, as dos_random_sybil."""
+
+    @property
+    def ghost_count(self) -> int:
+        return self.rate_factor - 1
+
+
 class GridSybil(_Attack, frozen=True, kw_only=True, tag="grid_sybil"):
     """With each beacon, beacons of `ghosts` vehicles that are not there (F2MD: 5
     pseudonyms): ghost j, named "<id>~<j>", claims to be j * spacing_m behind it on its
@@ -130,6 +208,10 @@ class GridSybil(_Attack, frozen=True, kw_only=True, tag="grid_sybil"):
 
     ghosts: PositiveInt = 5
     spacing_m: Positive = 7.5
+
+    @property
+    def ghost_count(self) -> int:
+        return self.ghosts
 
 
 class RogueRsu(_Attack, frozen=True, kw_only=True, tag="rogue_rsu"):
@@ -151,13 +233,30 @@ class FakeEv(_Attack, frozen=True, kw_only=True, tag="fake_ev"):
     agents: tuple[str, ...] = ("car",)
 
 
+class StolenEv(FakeEv, frozen=True, kw_only=True, tag="stolen_ev"):
+    """fake_ev with a stolen credential: it holds a copy of an EV's pseudonym certificate
+    and key (its host provisions it as an EV), so in a secured run its EV frames verify
+    and carry the EV role's permission."""
+
+
+class EvReplay(_Attack, frozen=True, kw_only=True, tag="ev_replay"):
+    """It records the frames of EVs it hears (beacons, EvRequests, EvClears: what claims
+    station type `ev`), as they arrived, envelope and all, and sends each again delay_s
+    later from its own radio, unchanged: the EV's name, sequence number, generation time
+    and signature."""
+
+    delay_s: Positive = 5.0
+
+
 AnyAttack = Union[  # noqa: UP007
-    ConstPos, ConstPosOffset, RandomPos, RandomPosOffset, ConstSpeed, EventualStop,
-    DataReplay, DelayedMessages, DenialOfService, GridSybil, RogueRsu, FakeEv]
+    ConstPos, ConstPosOffset, RandomPos, RandomPosOffset, ConstSpeed, ConstSpeedOffset,
+    RandomSpeed, RandomSpeedOffset, EventualStop, DataReplay, Disruptive, DataReplaySybil,
+    DelayedMessages, DenialOfService, DosRandom, DosDisruptive, DosRandomSybil,
+    DosDisruptiveSybil, GridSybil, RogueRsu, FakeEv, StolenEv, EvReplay]
 ATTACK_KINDS: dict[str, type[_Attack]] = {
-    str(cls.__struct_config__.tag): cls for cls in (
-        ConstPos, ConstPosOffset, RandomPos, RandomPosOffset, ConstSpeed, EventualStop,
-        DataReplay, DelayedMessages, DenialOfService, GridSybil, RogueRsu, FakeEv)}
+    str(cls.__struct_config__.tag): cls for cls in AnyAttack.__args__}  # type: ignore[attr-defined]
+_LISTENS_BEACONS = (DataReplay, RogueRsu, Disruptive, DataReplaySybil, DosDisruptive)
+_EV_FRAMES = ("Beacon", "EvRequest", "EvClear")  # what an EV sends, which ev_replay records
 FORGED_REVISION = 2**50  # above any revision an ITC numbers (from its start time, in ms)
 _HEARD_NS = 1_000_000_000  # a rogue road-side unit grants the vehicles it heard this lately
 
@@ -190,9 +289,7 @@ def ghosts_of(attacks: tuple[AnyAttack, ...], key: int, spawn: Spawn) -> tuple[s
     speak for them, from the vehicle's true place)."""
     out: list[str] = []
     for i in attacks_of(attacks, key, spawn.vehicle_id, spawn.station_type):
-        attack = attacks[i]
-        if isinstance(attack, GridSybil):
-            out += [ghost_id(spawn.vehicle_id, j) for j in range(1, attack.ghosts + 1)]
+        out += [ghost_id(spawn.vehicle_id, j) for j in range(1, attacks[i].ghost_count + 1)]
     return tuple(dict.fromkeys(out))
 
 
@@ -252,13 +349,15 @@ class Attacker:
         self._heard: dict[str, Beacon] = {}  # the newest beacon per sender it overheard
         self._target: str | None = None
         self._extra = 0  # frames it added: those it sends after are numbered past them
+        self._tape: deque[tuple[int, Frame]] = deque()  # ev_replay: (heard at, frame)
+        self._taped: set[tuple[str, int]] = set()  # ev_replay: (sender, seq) of those
 
     @property
     def listens(self) -> tuple[str, ...]:
         own = tuple(self.inner.listens)
-        if isinstance(self.attack, DataReplay | RogueRsu) and "Beacon" not in own:
-            return (*own, "Beacon")
-        return own
+        wanted = (("Beacon",) if isinstance(self.attack, _LISTENS_BEACONS)
+                  else _EV_FRAMES if isinstance(self.attack, EvReplay) else ())
+        return (*own, *(t for t in wanted if t not in own))
 
     @listens.setter
     def listens(self, topics: tuple[str, ...]) -> None:
@@ -268,28 +367,65 @@ class Attacker:
     def reacts(self) -> tuple[str, ...]:
         return tuple(getattr(self.inner, "reacts", ()))
 
+    @property
+    def credential_station(self) -> str | None:
+        """The station type of the credential it holds, where it is not its own (a stolen
+        EV's): its host provisions that one."""
+        if isinstance(self.attack, StolenEv):
+            return "ev"
+        return getattr(self.inner, "credential_station", None)
+
     def step(self, step: StepInput) -> StepOutput:
-        if isinstance(self.attack, DataReplay | RogueRsu):
+        if isinstance(self.attack, _LISTENS_BEACONS):
             step = self._overhear(step)
+        recorded: list[Frame] = []
+        if isinstance(self.attack, EvReplay):
+            step, recorded = self._recorded(step)
         out = self.inner.step(step)
         on = self._t0_ns <= step.t_ns < self._t1_ns
         if on != self._on:
             self._on = on
             self._frozen = None
             self._held.clear()
+            self._tape.clear()
             out.logs.append(self._log(step.t_ns, "start" if on else "end"))
         if on:
             out.frames = self._lie(out.frames, step.k, step.t_ns)
+            if isinstance(self.attack, EvReplay) and not step.event:  # sent at t_k
+                out.relayed.extend(self._replay(recorded, step.t_ns))
         elif self._extra:
             out.frames = [self._numbered(f) for f in out.frames]
+        return out
+
+    def _recorded(self, step: StepInput) -> tuple[StepInput, list[Frame]]:
+        """The EV frames of others it heard (to replay); the agent inside gets only what
+        it listens to."""
+        heard = [f for f in step.inbox if f.station_type == "ev" and f.sender_id != self.agent_id
+                 and (f.sender_id, f.seq) not in self._taped]
+        self._taped.update((f.sender_id, f.seq) for f in heard)  # its own replays come back
+        own = set(self.inner.listens)
+        inbox = tuple(f for f in step.inbox if type(f).__name__ in own
+                      or f"{type(f).__name__}:{f.station_type}" in own)
+        if len(inbox) != len(step.inbox):
+            step = StepInput(step.k, step.t_ns, step.state, inbox, step.event)
+        return step, heard
+
+    def _replay(self, heard: list[Frame], t_ns: int) -> list[Frame]:
+        """What it heard goes into its recorder; what it heard delay_s ago goes out."""
+        assert isinstance(self.attack, EvReplay)
+        due_ns = t_ns - s_to_ns(self.attack.delay_s)
+        self._tape.extend((t_ns, f) for f in heard)
+        out = []
+        while self._tape and self._tape[0][0] <= due_ns:
+            out.append(self._tape.popleft()[1])
         return out
 
     def _log(self, t_ns: int, event: str) -> AgentLog:
         data: dict[str, object] = {"attack": self.name, "kind": self.attack.kind,
                                    "event": event, "t_ns": t_ns}
-        if isinstance(self.attack, GridSybil):
+        if self.attack.ghost_count:
             data["ghosts"] = [ghost_id(self.agent_id, j)
-                              for j in range(1, self.attack.ghosts + 1)]
+                              for j in range(1, self.attack.ghost_count + 1)]
         return AgentLog(agent_id=self.agent_id, topic=LOG_TOPIC, data=data)
 
     def _overhear(self, step: StepInput) -> StepInput:
@@ -324,8 +460,11 @@ class Attacker:
             out += self._forged(self.attack, out[-1] if out else frames[-1], t_ns)
         return out
 
-    def _draw(self, sub: int, k: int) -> float:
-        return float(uniform(self._key, self._purpose + sub, self._hash, np.uint64(k))[0])
+    def _draw(self, sub: int, k: int, j: int = 0) -> float:
+        """A uniform draw of [0, 1) for this attack, vehicle and step; j tells apart the
+        copies of a flood."""
+        keys = (self._hash, np.uint64(k)) + ((np.uint64(j),) if j else ())
+        return float(uniform(self._key, self._purpose + sub, *keys)[0])
 
     def _beacons(self, b: Beacon, k: int) -> list[Beacon]:
         """What goes out in place of its true beacon b."""
@@ -352,6 +491,13 @@ class Attacker:
         if isinstance(a, ConstSpeed):
             speed = a.speed_mps if a.speed_mps is not None else first.speed_mps
             return [self._numbered(replace(b, speed_mps=speed))]
+        if isinstance(a, ConstSpeedOffset):
+            return [self._numbered(replace(b, speed_mps=max(b.speed_mps + a.dv_mps, 0.0)))]
+        if isinstance(a, RandomSpeed):
+            return [self._numbered(replace(b, speed_mps=a.max_speed_mps * self._draw(1, k)))]
+        if isinstance(a, RandomSpeedOffset):
+            offset = a.max_offset_mps * (2 * self._draw(1, k) - 1)
+            return [self._numbered(replace(b, speed_mps=max(b.speed_mps + offset, 0.0)))]
         if isinstance(a, EventualStop):
             return [self._numbered(replace(
                 b, pos_x_m=first.pos_x_m, pos_y_m=first.pos_y_m, heading_deg=first.heading_deg,
@@ -359,6 +505,14 @@ class Attacker:
                 accel_mps2=0.0))]
         if isinstance(a, DataReplay):
             return [self._numbered(self._replayed(b))]
+        if isinstance(a, Disruptive):
+            return [self._numbered(self._disrupted(b, k, 0))]
+        if isinstance(a, DataReplaySybil):
+            j = 1 + (b.send_t_ns // s_to_ns(a.pseudonym_s)) % a.pseudonyms
+            return [replace(self._replayed(b), sender_id=ghost_id(self.agent_id, j),
+                            reservation_rev=-1)]
+        if isinstance(a, DosRandom | DosDisruptive):
+            return self._flood(a, b, k)
         if isinstance(a, DelayedMessages):
             self._held.append(self._numbered(b))
             return []
@@ -369,6 +523,40 @@ class Attacker:
         if isinstance(a, GridSybil):
             return [self._numbered(b), *self._ghosts(b, a)]
         return [self._numbered(b)]  # fake_ev: its agent is an EV's
+
+    def _flood(self, a: DosRandom | DosDisruptive, b: Beacon, k: int) -> list[Beacon]:
+        """rate_factor beacons for one, each lying anew; a Sybil's extra ones under ghost
+        names, the others numbered past its own."""
+        sybil = isinstance(a, DosRandomSybil | DosDisruptiveSybil)
+        out = []
+        for j in range(a.rate_factor):
+            if isinstance(a, DosRandom):
+                r = a.radius_m * math.sqrt(self._draw(1, k, j))
+                angle = 2 * math.pi * self._draw(2, k, j)
+                lie = msgspec.structs.replace(
+                    b, pos_x_m=self._center[0] + r * math.sin(angle),
+                    pos_y_m=self._center[1] + r * math.cos(angle),
+                    speed_mps=a.max_speed_mps * self._draw(3, k, j))
+            else:
+                lie = self._disrupted(b, k, j)
+            if sybil and j:
+                out.append(msgspec.structs.replace(lie, sender_id=ghost_id(self.agent_id, j),
+                                                   reservation_rev=-1))
+            else:
+                out.append(self._numbered(lie, more=0 if sybil else j))
+        if not sybil:
+            self._extra += a.rate_factor - 1
+        return out
+
+    def _disrupted(self, b: Beacon, k: int, j: int) -> Beacon:
+        """b claiming what a neighbour drawn anew (of those heard within the last second)
+        last said; b itself when it heard none."""
+        recent = sorted(v for v, seen in self._heard.items()
+                        if seen.send_t_ns >= b.send_t_ns - _HEARD_NS)
+        if not recent:
+            return b
+        pick = recent[min(int(self._draw(4, k, j) * len(recent)), len(recent) - 1)]
+        return _as(b, self._heard[pick])
 
     def _forged(self, a: RogueRsu, own: Frame, t_ns: int) -> list[Frame]:
         """What a road-side unit would send, forged: an all-green light and a slot of its
@@ -398,11 +586,7 @@ class Attacker:
         seen = self._heard.get(self._target) if self._target is not None else None
         if seen is None:
             return b  # no target heard yet: it behaves
-        return msgspec.structs.replace(
-            b, pos_x_m=seen.pos_x_m, pos_y_m=seen.pos_y_m, heading_deg=seen.heading_deg,
-            speed_mps=seen.speed_mps, accel_mps2=seen.accel_mps2, lane_id=seen.lane_id,
-            dist_to_stop_m=seen.dist_to_stop_m, next_edge_id=seen.next_edge_id,
-            turn=seen.turn, length_m=seen.length_m)
+        return _as(b, seen)
 
     def _due(self, t_ns: int) -> list[Beacon]:
         """The held beacons made delay_s ago or more: they go out now, as they were."""
@@ -424,3 +608,13 @@ class Attacker:
                 pos_y_m=b.pos_y_m - back * north, reservation_rev=-1,
                 dist_to_stop_m=b.dist_to_stop_m + back if b.dist_to_stop_m >= 0 else -1.0))
         return out
+
+
+def _as(b: Beacon, seen: Beacon) -> Beacon:
+    """b claiming what `seen` said (position, heading, speed, lane, distance, intent,
+    length), under b's name."""
+    return msgspec.structs.replace(
+        b, pos_x_m=seen.pos_x_m, pos_y_m=seen.pos_y_m, heading_deg=seen.heading_deg,
+        speed_mps=seen.speed_mps, accel_mps2=seen.accel_mps2, lane_id=seen.lane_id,
+        dist_to_stop_m=seen.dist_to_stop_m, next_edge_id=seen.next_edge_id,
+        turn=seen.turn, length_m=seen.length_m)

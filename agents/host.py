@@ -96,7 +96,9 @@ class AgentHost:
                     self._table.drop(agent.agent_id)
             self._agents[agent.agent_id] = agent
             if self.security is not None:  # its credential, which the host signs with
-                self.security.enrol(agent.agent_id, spawn.station_type, tick.t_ns)
+                # (an attacker that stole another's holds that one: agents.attacks)
+                held = getattr(agent, "credential_station", None) or spawn.station_type
+                self.security.enrol(agent.agent_id, held, tick.t_ns)
             attach = getattr(agent, "attach_beacon_table", None)
             if attach is not None:  # it reads the cars' beacons from the host's table
                 if self._table is None:
@@ -141,12 +143,15 @@ class AgentHost:
         frames: list[Frame] = []
         commands: list[AnyCommand] = []
         logs: list[AgentLog] = []
+        relayed: dict[str, msgspec.Raw] = {}
         for agent_id, step in inputs:
             out = self._agents[agent_id].step(step)
             frames.extend(out.frames if self.security is None
                           else self.security.sign(agent_id, out.frames))
             commands.extend(out.commands)
             logs.extend(out.logs)
+            if out.relayed:  # as they were: another's frames are not its to sign
+                relayed[agent_id] = pack_frames(out.relayed)  # type: ignore[arg-type]
         return Done(
             host=self.name,
             k=k,
@@ -156,6 +161,7 @@ class AgentHost:
             logs=tuple(logs),
             rejected=rejected,
             security=self.security.report() if self.security is not None else UNSET,
+            relayed=relayed or UNSET,
         )
 
     def _screened(self, tick: Tick, takers: set[str]) -> Iterable[Delivery]:

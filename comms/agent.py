@@ -29,6 +29,9 @@ class StepOutput:
     frames: list[Frame] = field(default_factory=list)
     commands: list[AnyCommand] = field(default_factory=list)
     logs: list[AgentLog] = field(default_factory=list)
+    # Frames of other stations its radio sends again as they were (an attacker's replay,
+    # agents.attacks): not signed by its host, placed on the air where it is.
+    relayed: list[Frame] = field(default_factory=list)
 
 
 class Agent(Protocol):

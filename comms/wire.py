@@ -175,6 +175,10 @@ class Done(msgspec.Struct, frozen=True, kw_only=True):
     # A secured run (docs/security.md): the verdicts on the copies it screened, the frames
     # it signed. Unset (not encoded) in a run without security.
     security: SecurityReport | UnsetType = UNSET
+    # Frames of other stations that its agents' radios send again as they were (an
+    # attacker's replay): per agent, the JSON array of them (`pack_frames`). Unset (not
+    # encoded) when there are none.
+    relayed: dict[str, msgspec.Raw] | UnsetType = UNSET
 
 
 

@@ -54,6 +54,7 @@ import msgspec
 from comms.security.policy import ACCEPTED, REJECTIONS
 from comms.units import NS_PER_S, s_to_ns
 from logs import records as r
+from logs.attack_outcomes import AttackOutcomes
 from logs.link import Link
 from logs.safety import Safety
 
@@ -141,12 +142,14 @@ class Metrics:
         self._not_entered: r.NotEntered | None = None  # recorded at the run's end
         self.link = Link()  # the radio's measures (logs.link)
         self.safety = Safety()  # from ground truth (logs.safety)
+        self.outcomes = AttackOutcomes()  # what attackers got through (logs.attack_outcomes)
 
     # -- the sink ---------------------------------------------------------------
     def __call__(self, topic: str, record: msgspec.Struct, t_ns: int) -> None:
         self._t_ns = max(self._t_ns, t_ns)
         self.link(topic, record, t_ns)
         self.safety(topic, record, t_ns)
+        self.outcomes(topic, record, t_ns)
         handler = getattr(self, "_on_" + type(record).__name__, None)
         if handler is not None:
             handler(record, t_ns)
@@ -373,6 +376,7 @@ class Metrics:
         out["unfinished"] = out["departed"] - out["arrived"]
         out["waiting_to_enter_at_end"] = self._waiting_to_enter
         out |= self._security_summary()
+        out |= self.outcomes.summary()
         out["link"] = self.link.details()
         out["pet_by_zone"] = pet_by_zone
         out["radio"] = {

@@ -138,6 +138,17 @@ class Transmitted(msgspec.Struct, frozen=True, kw_only=True):
     frames: list[AnyFrame]
 
 
+class Relayed(msgspec.Struct, frozen=True, kw_only=True):
+    """Frames of other stations an attacker's radio sent again in step k, as they were
+    (their sender, sequence number and envelope): each frame, the agent whose radio sent
+    it and when (docs/attacks.md, `ev_replay`). Not in /v2x/tx, which holds each frame
+    once, as its sender sent it."""
+
+    radio: list[str]
+    sent_ns: list[int]
+    frames: list[AnyFrame]
+
+
 class Delivered(msgspec.Struct, frozen=True, kw_only=True):
     """Frame copies handed to receivers in step k (columnar)."""
 
@@ -233,6 +244,7 @@ TOPICS: dict[str, type[msgspec.Struct]] = {
     "/sim/collisions": Collisions,
     "/sim/light": LightState,
     "/v2x/tx": Transmitted,
+    "/v2x/relayed": Relayed,
     "/v2x/delivered": Delivered,
     "/v2x/dropped": Dropped,
     "/v2x/rejected": Rejected,

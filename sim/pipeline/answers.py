@@ -41,6 +41,9 @@ class Answers:
     logs: list[wire.AgentLog] = field(default_factory=list)
     rejected: Counter[str] = field(default_factory=Counter)
     security: list[SecurityReport] = field(default_factory=list)  # a secured run's verdicts
+    # Frames of other stations an agent's radio sent again (an attacker's replay): by the
+    # agent whose radio sent them, in host and agent order.
+    relayed: list[tuple[str, list[Frame]]] = field(default_factory=list)
 
     def merge(self, other: Answers) -> None:
         """Add a later round's answers (an event tick's) to these."""
@@ -52,6 +55,7 @@ class Answers:
         self.logs.extend(other.logs)
         self.rejected.update(other.rejected)
         self.security.extend(other.security)
+        self.relayed.extend(other.relayed)
 
     @property
     def all_commands(self) -> list[wire.AnyCommand]:
@@ -70,6 +74,7 @@ def collect_answers(dones: Mapping[str, wire.Done], roster: Roster,
             else:
                 out.rejected[FOREIGN_LISTENER] += 1
         _take_frames(host, done, roster, out)
+        _take_relayed(host, done, roster, out)
         accepted = [c for c in done.commands if _may_command(host, c, roster, light_hosts)]
         out.rejected[FOREIGN_COMMAND] += len(done.commands) - len(accepted)
         if accepted:
@@ -95,17 +100,32 @@ def _take_frames(host: str, done: wire.Done, roster: Roster, out: Answers) -> No
         out.frames.extend(own)
 
 
-def _decoded_frames(host: str, done: wire.Done, out: Answers,
+def _take_relayed(host: str, done: wire.Done, roster: Roster, out: Answers) -> None:
+    """The frames its agents' radios sent again, from agents of that host only; they may
+    name any sender (they are another's frames, as they were)."""
+    if done.relayed is UNSET:
+        return
+    for radio in sorted(done.relayed):
+        frames, _ = _decoded_frames(host, done, out, done.relayed[radio])
+        if not roster.hosts_agent(host, radio):
+            out.rejected[FOREIGN_SENDER] += len(frames)
+        elif frames:
+            out.relayed.append((radio, list(frames)))
+
+
+def _decoded_frames(host: str, done: wire.Done, out: Answers, raw: msgspec.Raw | None = None,
                     ) -> tuple[list[AnyFrame], bool]:
-    """The frames of a Done that decode, and whether all did. When the list does not
-    decode as a whole, its frames are decoded one by one: a malformed frame (one outside
-    the frames' domain, say) is counted and dropped alone, not with its host's others."""
+    """The frames of a Done (or its raw list `raw`) that decode, and whether all did. When
+    the list does not decode as a whole, its frames are decoded one by one: a malformed
+    frame (one outside the frames' domain, say) is counted and dropped alone, not with its
+    host's others."""
+    raw = done.frames if raw is None else raw
     try:
-        return wire.unpack_frames(done.frames), True
+        return wire.unpack_frames(raw), True
     except msgspec.DecodeError as exc:  # ValidationError is one too
         log.warning("host %s sent malformed frames in step %d: %s", host, done.k, exc)
     try:
-        items = wire.split_frames(done.frames)
+        items = wire.split_frames(raw)
     except msgspec.DecodeError:  # not even a list of JSON values
         out.rejected[MALFORMED_FRAMES] += 1
         return [], False

@@ -70,6 +70,11 @@ class StepRecorder:
             encoded = b'{"frames":[' + b",".join(answers.frames_json) + b"]}"
             write("/v2x/tx", rec.Transmitted(frames=answers.frames),  # type: ignore[arg-type]
                   t, encoded)
+        if answers.relayed:  # an attacker's replays (sent at t_k: agents.attacks)
+            pairs = [(radio, f) for radio, frames in answers.relayed for f in frames]
+            write("/v2x/relayed", rec.Relayed(
+                radio=[radio for radio, _ in pairs], sent_ns=[t] * len(pairs),
+                frames=[f for _, f in pairs]), t)  # type: ignore[misc]
 
     def _radio(self, radio: StepRadioLog, t: int) -> None:
         if radio.delivered_chunks:

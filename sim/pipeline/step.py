@@ -144,6 +144,14 @@ class CoSimulation:
         for change in answers.listening:
             self.air.listen(change.agent_id, change.listens, change.reacts)
         self.air.transmit(k, answers.frames, positions, radio, send_t_ns)
+        for sender, frames in answers.relayed:  # another's frames, from the sender's radio
+            xy = positions.get(sender)
+            if xy is None:
+                continue
+            at = {f.sender_id: xy for f in frames}
+            sent = None if send_t_ns is None or sender not in send_t_ns else dict.fromkeys(
+                at, send_t_ns[sender])
+            self.air.transmit(k, frames, {**positions, **at}, radio, sent)
 
     def _react(self, truth: StepTruth, answers: Answers,
                positions: dict[str, tuple[float, float]], radio: StepRadioLog,

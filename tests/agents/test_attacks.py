@@ -11,13 +11,14 @@ import pytest
 
 from agents import attacks as at
 from agents.ev import EvAgent
+from agents.host import AgentHost
 from agents.vehicle import VehicleAgentConfig
 from comms.agent import Agent, StepInput, StepOutput
 from comms.frames import Beacon, EvRequest, Frame, Reservation, SignalState
 from comms.security.authority import Authority
 from comms.security.layer import SecurityLayer
 from comms.security.policy import SecurityConfig
-from comms.wire import Delivery, Spawn
+from comms.wire import Delivery, Spawn, Tick, unpack_frames
 from sim.controllers import VehicleContext, controller_spec
 from tests import factories as f
 
@@ -259,3 +260,185 @@ def test_attack_names_are_unique() -> None:
         "data_replay#0", "data_replay#1")
     with pytest.raises(ValueError, match="named 'x'"):
         at.attack_names((at.DataReplay(name="x"), at.EventualStop(name="x")))
+
+
+# -- the speed lies, disruptive, the DoS and Sybil variants, stolen and replayed credentials
+
+def test_const_speed_offset_adds_its_offset_and_never_claims_below_zero() -> None:
+    lying = _beacons(_drive(at.ConstSpeedOffset(dv_mps=5.0, **WINDOW))[0])
+    _outside_honest(lying)
+    for k in IN:
+        assert _only(lying, k) == msgspec.structs.replace(
+            HONEST[k][0], speed_mps=HONEST[k][0].speed_mps + 5.0)
+    slower = _beacons(_drive(at.ConstSpeedOffset(dv_mps=-50.0, **WINDOW))[0])
+    assert {_only(slower, k).speed_mps for k in IN} == {0.0}
+
+
+def test_random_speeds_are_drawn_anew_within_their_bounds() -> None:
+    lying = _beacons(_drive(at.RandomSpeed(max_speed_mps=40.0, **WINDOW))[0])
+    _outside_honest(lying)
+    speeds = [_only(lying, k).speed_mps for k in IN]
+    assert all(0.0 <= v <= 40.0 for v in speeds) and len(set(speeds)) == len(speeds)
+    assert max(speeds) - min(speeds) > 10.0
+    offset = _beacons(_drive(at.RandomSpeedOffset(max_offset_mps=3.0, **WINDOW))[0])
+    _outside_honest(offset)
+    deltas = [_only(offset, k).speed_mps - HONEST[k][0].speed_mps for k in IN]
+    assert all(abs(d) <= 3.0 for d in deltas) and len(set(deltas)) == len(deltas)
+    for k in IN:  # only its speed lies
+        assert _only(offset, k) == msgspec.structs.replace(
+            HONEST[k][0], speed_mps=_only(offset, k).speed_mps)
+
+
+def _drive_among(attack: at.AnyAttack) -> tuple[list[StepOutput], Agent]:
+    """As _drive, hearing two neighbours: v7 standing on W_in, v8 moving on E_in."""
+    make = at.with_attackers(_honest, (attack,), KEY, JMAP, STEP)
+    agent = make(f.spawn("v1"), 0)
+    outs = []
+    for k in range(STEPS):
+        state = f.state("v1", dist_to_stop_m=150.0 - k, xy=(0.0, 150.0 - k))
+        inbox = (f.beacon("v7", seq=k, t_ns=k * STEP, xy=(-40.0, 0.0), lane_id="W_in_0",
+                          speed_mps=0.0, heading_deg=90.0),
+                 f.beacon("v8", seq=k, t_ns=k * STEP, xy=(60.0 + k, 0.0), lane_id="E_in_0",
+                          speed_mps=12.0, heading_deg=270.0))
+        outs.append(agent.step(StepInput(k, k * STEP, state, inbox)))
+    return outs, agent
+
+
+def _whose(b: Beacon) -> str:
+    """Which neighbour's claim a beacon repeats (v7 stands at x = -40, v8 is east)."""
+    return "v7" if b.pos_x_m == -40.0 else "v8" if b.pos_x_m > 0 else "own"
+
+
+def test_disruptive_claims_a_neighbour_drawn_anew() -> None:
+    outs, agent = _drive_among(at.Disruptive(**WINDOW))
+    assert "Beacon" in agent.listens
+    lying = _beacons(outs)
+    _outside_honest(lying)
+    picked = [_whose(_only(lying, k)) for k in IN]
+    assert set(picked) == {"v7", "v8"}  # both, drawn anew
+    for k in IN:
+        b = _only(lying, k)
+        assert (b.sender_id, b.seq) == ("v1", HONEST[k][0].seq)
+        assert b.lane_id == ("W_in_0" if _whose(b) == "v7" else "E_in_0")
+    assert _beacons(_drive_among(at.Disruptive(**WINDOW))[0]) == lying  # keyed
+
+
+def test_data_replay_sybil_replays_its_target_under_rotating_pseudonyms() -> None:
+    attack = at.DataReplaySybil(pseudonyms=3, pseudonym_s=0.5, **WINDOW)
+    outs, _ = _drive(attack, heard=True)
+    assert at.ghosts_of((attack,), KEY, f.spawn("v1")) == ("v1~1", "v1~2", "v1~3")
+    own = _beacons(outs)
+    assert all(not own[k] for k in IN)  # silent under its own name
+    assert all(own[k] == HONEST[k] for k in (*range(10), *range(30, STEPS)))
+    names = []
+    for k in IN:
+        (b,) = [x for x in outs[k].frames if isinstance(x, Beacon)]
+        assert b.sender_id == f"v1~{1 + (k // 5) % 3}"  # the next every 0.5 s
+        assert (b.pos_x_m, b.pos_y_m, b.lane_id, b.speed_mps) == (-40.0, 0.0, "W_in_0", 0.0)
+        names.append(b.sender_id)
+    assert set(names) == {"v1~1", "v1~2", "v1~3"}
+
+
+def test_dos_random_floods_with_random_claims() -> None:
+    lying = _beacons(_drive(at.DosRandom(rate_factor=3, radius_m=100.0, **WINDOW))[0])
+    assert all(lying[k] == HONEST[k] for k in range(10))
+    seqs = [b.seq for k in range(STEPS) for b in lying[k]]
+    assert seqs == sorted(set(seqs))
+    claims = [(b.pos_x_m, b.pos_y_m, b.speed_mps) for k in IN for b in lying[k]]
+    assert len(claims) == 3 * len(IN) and len(set(claims)) == len(claims)
+    assert all(math.hypot(x - CENTER[0], y - CENTER[1]) <= 100.0 and 0 <= v <= 40.0
+               for x, y, v in claims)
+
+
+def test_dos_disruptive_floods_with_its_neighbours_claims() -> None:
+    outs, _ = _drive_among(at.DosDisruptive(rate_factor=4, **WINDOW))
+    lying = _beacons(outs)
+    picked = [_whose(b) for k in IN for b in lying[k]]
+    assert len(picked) == 4 * len(IN) and set(picked) == {"v7", "v8"}
+
+
+def test_the_sybil_dos_kinds_send_their_extra_copies_under_ghost_names() -> None:
+    for attack in (at.DosRandomSybil(rate_factor=3, **WINDOW),
+                   at.DosDisruptiveSybil(rate_factor=3, **WINDOW)):
+        outs, _ = _drive_among(attack)
+        assert at.ghosts_of((attack,), KEY, f.spawn("v1")) == ("v1~1", "v1~2")
+        own = _beacons(outs)
+        assert [b.seq for k in range(STEPS) for b in own[k]] == [
+            b.seq for k in range(STEPS) for b in HONEST[k]]  # its own numbering unchanged
+        for k in IN:
+            assert [b.sender_id for b in outs[k].frames if isinstance(b, Beacon)] == [
+                "v1", "v1~1", "v1~2"]
+
+
+def _host(attack: at.AnyAttack, authority: Authority) -> AgentHost:
+    return AgentHost("vehicles", make_agent=at.with_attackers(_honest, (attack,), KEY, JMAP,
+                                                              STEP),
+                     security=SecurityLayer(authority.host(vehicles=True)))
+
+
+def _verdicts(authority: Authority, frames: list[Frame], t_ns: int,
+              to: str = "itc") -> dict[str, int]:
+    screen = SecurityLayer(authority.host(road_side_units=("itc",)))
+    screen.screen([Delivery(arrival_t_ns=t_ns + 10**6, to=(to,), frame=x)  # type: ignore[arg-type]
+                   for x in frames], {}, {to})
+    return screen.report().verdicts
+
+
+def test_a_stolen_ev_credential_verifies_where_a_fake_ev_is_refused() -> None:
+    authority = Authority(SecurityConfig(mode="signed"), 1)
+    t_ns = 15 * STEP
+    tick = Tick(k=15, t_ns=t_ns, spawned=(f.spawn("v1"),),
+                states=(f.state("v1", dist_to_stop_m=100.0),))
+    stolen = unpack_frames(_host(at.StolenEv(**WINDOW), authority).handle(tick).frames)
+    fake = unpack_frames(_host(at.FakeEv(**WINDOW), authority).handle(tick).frames)
+    assert {type(x) for x in stolen} == {type(x) for x in fake} == {Beacon, EvRequest}
+    assert all(x.station_type == "ev" and x.sender_id == "v1" for x in stolen + fake)
+    # The stolen credential is an EV's certificate: the screen takes its EV claims.
+    assert _verdicts(authority, list(stolen), t_ns) == {"accepted": len(stolen)}
+    assert _verdicts(authority, list(fake), t_ns) == {"no_permission": len(fake)}
+
+
+def _ev_frames(authority: Authority, k: int) -> list[Frame]:
+    """An EV's signed beacon and EvRequest of step k."""
+    ev = SecurityLayer(authority.host(vehicles=True))
+    ev.enrol("e1", "ev", 0)
+    return ev.sign("e1", [f.beacon("e1", seq=2 * k, t_ns=k * STEP, station="ev"),
+                          f.ev_request("e1", seq=2 * k + 1, t_ns=k * STEP)])
+
+
+def test_ev_replay_sends_what_it_heard_again_as_it_was_delay_s_later() -> None:
+    authority = Authority(SecurityConfig(mode="signed"), 1)
+    make = at.with_attackers(_honest, (at.EvReplay(delay_s=0.5, **WINDOW),), KEY, JMAP, STEP)
+    agent = make(f.spawn("v1"), 0)
+    assert {"Beacon", "EvRequest", "EvClear"} <= set(agent.listens)
+    heard: dict[int, list[Frame]] = {}
+    outs = []
+    for k in range(STEPS):
+        heard[k] = _ev_frames(authority, k)
+        inbox = tuple(heard[k]) + tuple(outs[k - 1].relayed if k else ())  # its own echo too
+        outs.append(agent.step(StepInput(k, k * STEP, f.state("v1"), inbox)))
+    assert all([type(x) for x in out.frames] == [Beacon] for out in outs)  # its own, as ever
+    for k in range(STEPS):
+        # Heard from step 10 (its window), each goes out 5 steps later, envelope and all;
+        # what it hears of its own replays it does not record again.
+        want = heard[k - 5] if 15 <= k < 30 else []
+        assert outs[k].relayed == want, k
+    assert all(x.security is not msgspec.UNSET for out in outs for x in out.relayed)
+
+
+def test_a_replayed_ev_frame_is_refused_by_whoever_took_it_and_when_stale() -> None:
+    authority = Authority(SecurityConfig(mode="signed", time_tolerance_s=2.0), 1)
+    frames = _ev_frames(authority, 10)
+    screen = SecurityLayer(authority.host(road_side_units=("itc",)))
+
+    def take(t_ns: int, to: str) -> dict[str, int]:
+        screen.screen([Delivery(arrival_t_ns=t_ns, to=(to,), frame=x)  # type: ignore[arg-type]
+                       for x in frames], {}, {to})
+        return screen.report().verdicts
+
+    assert take(10 * STEP, "itc") == {"accepted": 2}  # the original
+    assert take(10 * STEP + S, "itc") == {"replay": 2}  # its replay, 1 s later
+    # Whoever missed the original takes its replay within the tolerance (the screen has
+    # no generation location), and nobody after it: stale.
+    assert take(10 * STEP + S, "v9") == {"accepted": 2}
+    assert take(10 * STEP + 5 * S, "v10") == {"stale": 2}

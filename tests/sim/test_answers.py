@@ -60,3 +60,17 @@ def test_a_sybil_attackers_ghosts_speak_from_its_host_and_place() -> None:
         "v1": (1.0, 2.0), "v2": (3.0, 4.0), "v1~1": (1.0, 2.0), "v1~2": (1.0, 2.0)}
     roster.forget(["v1"])
     assert not roster.hosts_agent("vehicles", "v1~1") and roster.with_ghosts({}) == {}
+
+
+def test_relayed_frames_come_from_an_agent_of_the_host_and_may_name_anyone() -> None:
+    ev = f.ev_request("e1", seq=4)
+    done = wire.Done(host="vehicles", k=1, relayed={
+        "v1": wire.pack_frames([ev]),  # its radio sends the EV's frame again
+        "itc": wire.pack_frames([ev]),  # not an agent of this host
+        "v2": msgspec.Raw(b"[1]")})  # malformed
+    answers = collect_answers({"vehicles": wire.decode_done(wire.encode(done))}, _roster(),
+                              frozenset())
+    assert answers.relayed == [("v1", [ev])] and not answers.frames
+    assert answers.rejected == {FOREIGN_SENDER: 1, MALFORMED_FRAMES: 1}
+    plain = wire.encode(wire.Done(host="vehicles", k=1))
+    assert b"relayed" not in plain  # none: not encoded
