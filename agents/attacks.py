@@ -3,20 +3,22 @@
 An attack is configured like a fault (comms.fault_profile, docs/faults.md): its kind,
 its parameters (units in their names), the vehicles it takes (`agents`: ids or station
 types, and a `share` of them chosen by a keyed hash of the id, the same in every
-process) and a window [t0_s, t1_s) of simulated time. The catalogue starts with the
-VeReMi extension's (F2MD): constant position, constant position offset, random
-position, random position offset, constant speed, eventual stop, data replay, delayed
-messages, denial of service (beacon flooding), grid Sybil; and two this protocol
-invites: a car that claims the EV role without the credential, and a rogue road-side
-unit that forges Reservation and SignalState frames.
+process) and a window [t0_s, t1_s) of simulated time. The catalogue is the VeReMi
+extension's (F2MD): constant and random position and their offsets, constant and random
+speed and their offsets, eventual stop, data replay (and under pseudonyms), disruptive,
+delayed messages, denial of service (beacon flooding: plain, with random or neighbours'
+data, and those two under ghost names), grid Sybil; and those this protocol invites: a
+car that claims the EV role without the credential, or with a stolen one, an EV's
+frames replayed from another radio, and a rogue road-side unit that forges Reservation
+and SignalState frames. (A jammer is a fault: docs/attacks.md.)
 
 An attacker's vehicle drives as it would (its agent runs unchanged, on its own ground
 truth); in the window, what its radio sends is rewritten: what its beacons claim, when
-and how often they go out, and beacons of ghosts. The air still knows where the vehicle
-really is. Every draw is keyed by (the run's attack key, the attack's place in the list,
-the vehicle, the step), so a seed gives the same lies in any process layout. Each
-attacker logs when its attack starts and ends (`/agents/log`, topic `attack`): the
-ground truth a detection study scores against.
+and how often they go out, beacons of ghosts, and others' frames sent again. The air
+still knows where the vehicle really is. Every draw is keyed by (the run's attack key,
+the attack's place in the list, the vehicle, the step), so a seed gives the same lies in
+any process layout. Each attacker logs when its attack starts and ends (`/agents/log`,
+topic `attack`): the ground truth a detection study scores against.
 """
 
 from __future__ import annotations

@@ -8,8 +8,12 @@ over seeds and its 95 % interval (Student's t), the clean runs (the family's int
 0, or the case of family "clean") at intensity 0 of every family; and the "where it
 breaks" table: per controller and family, the first intensity at which a collision
 appears (in any seed), and the first at which the throughput (mean over seeds) falls
-below BREAK_THROUGHPUT of the clean runs'. `plot_against` draws a metric against any
-column for any sweep (`vtl report --x FIELD`).
+below BREAK_THROUGHPUT of the clean runs'. Where the study sweeps a mode (security.mode,
+detection.mode), each controller's lines and rows are split by it. A study of attacks
+(its runs count what got through: logs.attack_outcomes) adds "What each attack does":
+per attack, controller and mode, the delays, throughput, collisions and what its hosts
+accepted of the lies, beside the clean runs of the same controller and mode.
+`plot_against` draws a metric against any column for any sweep (`vtl report --x FIELD`).
 """
 
 from __future__ import annotations
@@ -26,6 +30,7 @@ from sim.studies.common import ReportError, legend, pyplot, t95
 
 BREAK_THROUGHPUT = 0.9  # below this share of the clean channel's throughput: broken
 CLEAN = "clean"
+MODE_COLUMNS = ("security.mode", "detection.mode")  # swept modes split a controller's line
 
 
 @dataclass(frozen=True)
@@ -153,10 +158,93 @@ def breaks_markdown(breaks: list[Break]) -> str:
     return "\n".join(lines)
 
 
+@dataclass(frozen=True)
+class AttackColumn:
+    column: str
+    head: str
+    relative: bool = False  # shown with its change against the clean runs'
+
+
+ATTACK_COLUMNS = (
+    AttackColumn("mean_total_delay_s_ev", "EV delay (s)", True),
+    AttackColumn("mean_total_delay_s_nonev", "non-EV delay (s)", True),
+    AttackColumn("throughput_pcu_ln_h", "throughput (pcu/lane/h)", True),
+    AttackColumn("collisions", "collisions"),
+    AttackColumn("spoofed_ev_accepted", "spoofed EV claims accepted (ITC)"),
+    AttackColumn("replayed_accepted", "replayed frames accepted (ITC)"),
+    AttackColumn("forged_rsu_accepted", "forged RSU frames accepted (ITC)"),
+    AttackColumn("frames_rejected", "copies refused"),
+)
+OUTCOME_COLUMNS = ("spoofed_ev_accepted", "replayed_accepted", "forged_rsu_accepted")
+
+
+def by_mode(runs: pd.DataFrame) -> pd.DataFrame:
+    """The runs with each controller named with the modes the study sweeps (a mode that
+    does not vary is left out): "vtl-ev (security.mode=signed)"."""
+    swept = [c for c in MODE_COLUMNS if c in runs.columns and runs[c].nunique() > 1]
+    if not swept:
+        return runs
+    runs = runs.copy()
+    runs["controller"] = runs["controller"].astype(str) + " (" + runs[swept].astype(str).apply(
+        lambda row: ", ".join(f"{c}={v}" for c, v in row.items()), axis=1) + ")"
+    return runs
+
+
+def attack_table(runs: pd.DataFrame) -> pd.DataFrame:
+    """Per case and controller (with its modes): the mean over seeds of each of
+    ATTACK_COLUMNS (and the ITC's share of what was accepted), the seeds, and for the
+    delays and throughput the change against the clean runs of that controller."""
+    rows = []
+    clean = runs[runs["case_family"] == CLEAN]
+    for (case, controller), cell in runs.groupby(["case_family", "controller"], sort=False):
+        base = clean[clean["controller"] == controller]
+        row: dict[str, object] = {"case": case, "controller": controller,
+                                  "seeds": int(cell["seed"].nunique())}
+        for col in ATTACK_COLUMNS:
+            mean = _mean_of(cell, col.column)
+            row[col.column] = mean
+            if col.column in OUTCOME_COLUMNS:
+                row[f"{col.column}_itc"] = _mean_of(cell, f"{col.column}_itc")
+            if col.relative:
+                ref = _mean_of(base, col.column)
+                row[f"{col.column}_change"] = (mean / ref - 1.0 if ref and not math.isnan(ref)
+                                               and not math.isnan(mean) else math.nan)
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def _mean_of(table: pd.DataFrame, column: str) -> float:
+    if column not in table.columns:
+        return math.nan
+    return mean_ci(table[column].tolist())[0]
+
+
+def attacks_markdown(table: pd.DataFrame) -> str:
+    head = ["attack", "controller", *(c.head for c in ATTACK_COLUMNS)]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+
+    def number(value: object) -> str:
+        v = float(value)  # type: ignore[arg-type]
+        return "-" if math.isnan(v) else f"{v:.0f}" if abs(v) >= 100 else f"{v:.3g}"
+
+    for row in table.to_dict("records"):
+        cells = [str(row["case"]), str(row["controller"])]
+        for col in ATTACK_COLUMNS:
+            text = number(row[col.column])
+            if col.relative and not math.isnan(row[f"{col.column}_change"]):
+                text += f" ({row[f'{col.column}_change']:+.0%})"
+            if col.column in OUTCOME_COLUMNS and text != "-":
+                text += f" ({number(row[f'{col.column}_itc'])})"
+            cells.append(text)
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def study_report(runs: pd.DataFrame, out_dir: Path) -> tuple[list[Path], list[str]]:
     """The study's figures (a metric against each family's intensity) and its markdown."""
     if "case_family" not in runs.columns:
         raise ReportError("not a study: the runs have no cases ([[cases]] in the sweep file)")
+    runs = by_mode(runs)
     figures = []
     families = sorted(f for f in runs["case_family"].dropna().unique() if f != CLEAN)
     for i, family in enumerate(families):
@@ -174,5 +262,14 @@ def study_report(runs: pd.DataFrame, out_dir: Path) -> tuple[list[Path], list[st
             f"falls below {BREAK_THROUGHPUT:.0%} of the clean runs'; the smallest "
             "post-encroachment time over the family's runs (docs/metrics.md).", "",
             breaks_markdown(breaks), ""]
+    if any(c in runs.columns for c in OUTCOME_COLUMNS):
+        text += ["## What each attack does", "",
+                 "Per attack (docs/attacks.md) and controller: the mean over seeds of each "
+                 "figure, the delays and throughput with their change against the clean "
+                 "runs of the same controller and mode; of the lies (logs.attack_outcomes), "
+                 "the copies the receivers' hosts accepted, in brackets those the ITC "
+                 "accepted; `-` where the run had no attacker (the clean runs, a jammer, "
+                 "which is a fault) or no EV.", "",
+                 attacks_markdown(attack_table(runs)), ""]
     text += [f"![{p.stem}]({p.name})" for p in figures] + [""]
     return figures, text

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import pandas as pd
@@ -78,3 +79,64 @@ def test_bad_cases_are_one_line_errors(cases: list, message: str) -> None:
 
     with pytest.raises(SweepError, match=message):
         parse_sweep({"grid": {"seed": [1]}, "cases": cases}, "s.toml", "s")
+
+
+def _attack_runs() -> pd.DataFrame:
+    """A tiny attack study: clean and fake_ev, unsecured and signed, two seeds."""
+    rows = []
+    for mode in ("off", "signed"):
+        for seed in (1, 2):
+            base = dict(controller="vtl-ev", seed=seed, **{"security.mode": mode},
+                        collisions=0, frames_rejected=0 if mode == "off" else 10 * seed)
+            rows.append(base | dict(case="clean", case_family="clean", case_intensity=0.0,
+                                    mean_total_delay_s_ev=10.0, mean_total_delay_s_nonev=20.0,
+                                    throughput_pcu_ln_h=400.0))
+            spoofed = 30 * seed if mode == "off" else 0
+            rows.append(base | dict(
+                case="fake_ev", case_family="fake_ev", case_intensity=1.0,
+                mean_total_delay_s_ev=15.0 if mode == "off" else 10.0,
+                mean_total_delay_s_nonev=30.0 if mode == "off" else 20.0,
+                throughput_pcu_ln_h=300.0 if mode == "off" else 400.0,
+                collisions=1 if mode == "off" and seed == 2 else 0,
+                spoofed_ev_accepted=spoofed, spoofed_ev_accepted_itc=spoofed / 3,
+                replayed_accepted=0, replayed_accepted_itc=0, forged_rsu_accepted=0,
+                forged_rsu_accepted_itc=0))
+    return pd.DataFrame(rows)
+
+
+def test_each_attack_is_told_against_the_clean_runs_of_its_controller_and_mode() -> None:
+    from sim.studies.study import attack_table, by_mode
+
+    table = attack_table(by_mode(_attack_runs())).set_index(["case", "controller"])
+    off = table.loc[("fake_ev", "vtl-ev (security.mode=off)")]
+    signed = table.loc[("fake_ev", "vtl-ev (security.mode=signed)")]
+    assert off["mean_total_delay_s_nonev"] == 30.0
+    assert off["mean_total_delay_s_nonev_change"] == pytest.approx(0.5)  # 30 against 20
+    assert off["throughput_pcu_ln_h_change"] == pytest.approx(-0.25)
+    assert off["collisions"] == 0.5 and off["spoofed_ev_accepted"] == 45.0
+    assert off["spoofed_ev_accepted_itc"] == 15.0 and off["seeds"] == 2
+    assert signed["spoofed_ev_accepted"] == 0.0 and signed["throughput_pcu_ln_h_change"] == 0
+    assert signed["frames_rejected"] == 15.0
+    clean = table.loc[("clean", "vtl-ev (security.mode=off)")]
+    assert math.isnan(clean["spoofed_ev_accepted"])  # no attacker: nothing to count
+
+
+def test_a_study_of_attacks_reports_what_each_does(tmp_path: Path) -> None:
+    from sim.studies.study import study_report
+
+    _, text = study_report(_attack_runs(), tmp_path)
+    markdown = "\n".join(text)
+    assert "## What each attack does" in markdown
+    section = markdown.split("## What each attack does")[1]
+    row = next(ln for ln in section.splitlines()
+               if ln.startswith("| fake_ev | vtl-ev (security.mode=off)"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells[2:] == ["15 (+50%)", "30 (+50%)", "300 (-25%)", "0.5", "45 (15)", "0 (0)",
+                         "0 (0)", "0"]
+    # the modes split the breaks table's lines too
+    breaks = markdown.split("## What each attack does")[0]
+    assert "| fake_ev | vtl-ev (security.mode=signed) | 400.0 | never | never |" in breaks
+    assert "| fake_ev | vtl-ev (security.mode=off) | 400.0 | 1 | 1 |" in breaks
+    without = _attack_runs().drop(columns=[c for c in _attack_runs().columns
+                                           if c.endswith("_accepted") or c.endswith("_itc")])
+    assert "What each attack does" not in "\n".join(study_report(without, tmp_path)[1])
