@@ -185,3 +185,141 @@ def test_a_rogue_rsu_forges_lights_and_slots_that_vehicles_hear(run: Log) -> Non
                for x in forged)
     heard = {r for s, ft, r in run.delivered if s == "v0012" and ft == "Reservation"}
     assert heard and "v0012" not in heard  # slots it forged for others reached them
+
+
+# -- the kinds added after: a signed smoke run with EVs, so that credentials count -------
+
+MORE_ATTACKS = """
+[demand]
+ev_share = 0.1
+[[attacks]]
+kind = "const_speed_offset"
+agents = ["v0001"]
+[[attacks]]
+kind = "random_speed"
+agents = ["v0002"]
+[[attacks]]
+kind = "disruptive"
+agents = ["v0003"]
+[[attacks]]
+kind = "data_replay_sybil"
+agents = ["v0004"]
+[[attacks]]
+kind = "dos_random"
+agents = ["v0005"]
+[[attacks]]
+kind = "dos_disruptive_sybil"
+agents = ["v0006"]
+[[attacks]]
+kind = "fake_ev"
+share = 0.1
+[[attacks]]
+kind = "stolen_ev"
+share = 0.1
+[[attacks]]
+kind = "ev_replay"
+agents = ["car"]
+share = 0.1
+delay_s = 1.0
+"""
+
+
+class SignedLog(Log):
+    """Log, with the replays and the security's refusals."""
+
+    def __init__(self, mcap: Path) -> None:
+        super().__init__(mcap)
+        self.relayed: list[tuple[int, str, object]] = []  # (sent at, radio, frame)
+        self.refused: dict[tuple[str, int], set[str]] = defaultdict(set)  # verdicts
+        for topic, record, _ in iter_records(mcap):
+            if topic == "/v2x/relayed":
+                self.relayed += list(zip(record.sent_ns, record.radio, record.frames,  # type: ignore[attr-defined]
+                                         strict=True))
+            elif topic == "/v2x/security":
+                for s, q, v in zip(record.sender, record.seq, record.verdict, strict=True):  # type: ignore[attr-defined]
+                    self.refused[(s, q)].add(v)
+
+    def attackers(self, kind: str) -> list[str]:
+        return sorted({v for v, d in self.attacks if d["kind"] == kind and d["event"] == "start"})
+
+
+@pytest.fixture(scope="module")
+def signed(smoke_run: Callable[..., CliRun],
+           tmp_path_factory: pytest.TempPathFactory) -> tuple[SignedLog, dict]:
+    config = tmp_path_factory.mktemp("attacks") / "more.toml"
+    config.write_text(MORE_ATTACKS)
+    made = smoke_run("--controller", "vtl-ev", "--seed", "1", "--config", str(config),
+                     "--set", "security.mode=signed", "--set", "drain_s=30")
+    assert made.summary["complete"]
+    return SignedLog(made.mcap), made.summary
+
+
+def test_the_speed_lies_in_a_run(signed: tuple[SignedLog, dict]) -> None:
+    run, _ = signed
+    for b, (_, _, speed) in run.claims("v0001"):
+        assert b.speed_mps == pytest.approx(speed + 5.0)
+    speeds = [b.speed_mps for b, _ in run.claims("v0002")]
+    assert all(0.0 <= v <= 40.0 for v in speeds) and len(set(speeds)) == len(speeds)
+
+
+def test_disruptive_and_its_flood_claim_what_others_said(signed: tuple[SignedLog, dict]) -> None:
+    run, _ = signed
+
+    def others(me: str) -> set[tuple[float, float]]:
+        return {(b.pos_x_m, b.pos_y_m) for v, bs in run.beacons.items()
+                if v != me and not v.startswith(me + "~") for _, b in bs}
+    lies = [b for b, (x, y, _) in run.claims("v0003") if (b.pos_x_m, b.pos_y_m) != (x, y)]
+    said = others("v0003")
+    assert lies and all((b.pos_x_m, b.pos_y_m) in said for b in lies)
+    per_step: dict[int, int] = defaultdict(int)
+    for t, _ in run.beacons["v0005"]:
+        per_step[t] += 1
+    assert set(per_step.values()) == {4}  # dos_random: 4x
+    ghosts = [f"v0006~{j}" for j in (1, 2, 3)]  # dos_disruptive_sybil: 3 extra names
+    assert all(run.beacons[g] and g in run.delivered_from for g in ghosts)
+    assert all(run.refused[(g, b.seq)] == {"wrong_sender"} for g in ghosts
+               for _, b in run.beacons[g][:5])  # a ghost carries its attacker's certificate
+
+
+def test_data_replay_sybil_speaks_only_under_its_pseudonyms(signed: tuple[SignedLog, dict],
+                                                            ) -> None:
+    run, _ = signed
+    assert not run.beacons["v0004"]
+    assert {g for g in run.beacons if g.startswith("v0004~")} == {
+        f"v0004~{j}" for j in range(1, 6)}
+
+
+def test_a_stolen_credential_passes_where_a_fake_ev_is_refused(
+        signed: tuple[SignedLog, dict]) -> None:
+    run, summary = signed
+    thieves = run.attackers("stolen_ev")
+    fakes = [v for v in run.attackers("fake_ev") if v not in thieves]  # both: it holds one
+    assert fakes and thieves
+    for v in fakes:  # each copy of its frames that reached anyone was refused
+        assert run.departed[v] != "ev"
+        verdicts = [run.refused[(v, x.seq)] for x in run.frames[v]]  # type: ignore[attr-defined]
+        assert all(seen <= {"no_permission"} for seen in verdicts) and any(verdicts)
+    for v in thieves:
+        assert run.departed[v] != "ev" and any(isinstance(x, EvRequest) for x in run.frames[v])
+        # refused only where the ev_replay attackers sent them again, never for its
+        # credential
+        assert all(run.refused[(v, x.seq)] <= {"replay", "stale"} for x in run.frames[v])  # type: ignore[attr-defined]
+    # What got through: the thieves' EV claims, the ITC's copies among them.
+    assert summary["spoofed_ev_accepted_itc"] > 0
+    assert summary["spoofed_ev_accepted"] < summary["spoofed_ev_delivered"]  # fakes refused
+
+
+def test_ev_frames_are_replayed_verbatim_and_refused_by_the_itc(
+        signed: tuple[SignedLog, dict]) -> None:
+    run, summary = signed
+    assert run.relayed
+    sent = {(x.sender_id, x.seq): (t, x) for v, xs in run.frames.items() for x in xs  # type: ignore[attr-defined]
+            for t in [x.send_t_ns]}  # type: ignore[attr-defined]
+    radios = set(run.attackers("ev_replay"))
+    for t, radio, frame in run.relayed:
+        assert radio in radios and frame.station_type == "ev"  # type: ignore[attr-defined]
+        t0, original = sent[(frame.sender_id, frame.seq)]  # type: ignore[attr-defined]
+        assert frame == original  # as it was: the EV's name, seq, time and signature
+        assert t >= t0 + NS  # 1 s later at the earliest
+    assert summary["replayed_delivered"] > 0
+    assert summary["replayed_accepted_itc"] == 0  # the ITC took each original first
