@@ -63,6 +63,7 @@ import msgspec
 from comms.security.policy import ACCEPTED, REJECTIONS
 from comms.units import NS_PER_S, s_to_ns
 from logs import records as r
+from logs.attack_outcomes import AttackOutcomes
 from logs.detection import Detection
 from logs.link import Link
 from logs.safety import Safety
@@ -177,12 +178,14 @@ class Metrics:
         self.link = Link()  # the radio's measures (logs.link)
         self.safety = Safety()  # from ground truth (logs.safety)
         self.detection = Detection()  # misbehaviour detection against who attacked
+        self.outcomes = AttackOutcomes()  # what attackers got through (logs.attack_outcomes)
 
     # -- the sink ---------------------------------------------------------------
     def __call__(self, topic: str, record: msgspec.Struct, t_ns: int) -> None:
         self._t_ns = max(self._t_ns, t_ns)
         self.link(topic, record, t_ns)
         self.safety(topic, record, t_ns)
+        self.outcomes(topic, record, t_ns)
         handler = getattr(self, "_on_" + type(record).__name__, None)
         if handler is not None:
             handler(record, t_ns)
@@ -439,6 +442,7 @@ class Metrics:
             out["detection_tp_rate"] = detection["tp_rate"]
             out["detection_fp_rate"] = detection["fp_rate"]
             out["detection"] = detection
+        out |= self.outcomes.summary()
         out["link"] = self.link.details()
         out["pet_by_zone"] = pet_by_zone
         out["radio"] = {
