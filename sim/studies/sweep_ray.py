@@ -49,36 +49,45 @@ def make_run(run: PlannedRun, out_dir: Path, command: Sequence[str] | None) -> R
     pool = Workers(command or worker_command(), out_dir)
     # ray.cancel interrupts the task's main thread without a signal, which a blocking wait
     # for the run's process would not see until the run ends: the run is waited for in a
-    # thread, and here in slices.
-    with ThreadPoolExecutor(max_workers=1) as executor:
+    # thread, and here in slices. The interrupt may come at any point of this, the start of
+    # the run's thread included: whenever it comes, the run is stopped (or never started)
+    # before the task ends, and the task never waits for a run left going.
+    executor = ThreadPoolExecutor(max_workers=1)
+    try:
         made = executor.submit(pool.execute, run)
-        try:
-            while True:
-                try:
-                    return made.result(timeout=POLL_S)
-                except TimeoutError:
-                    continue
-        except BaseException:  # the task was cancelled (KeyboardInterrupt): end the run too
-            pool.stop()
-            raise
+        while True:
+            try:
+                return made.result(timeout=POLL_S)
+            except TimeoutError:
+                continue
+    except BaseException:  # the task was cancelled (KeyboardInterrupt): end the run too
+        pool.stop()
+        raise
+    finally:
+        executor.shutdown(wait=True)
 
 
-def _connect(address: str | None, workers: int | None) -> int:
-    """Start a local Ray instance (no address) or join a cluster; the runs at a time."""
+def _connect(address: str | None, workers: int | None) -> tuple[int, bool]:
+    """Start a local Ray instance (no address) or join a cluster: the runs at a time, and
+    whether this connected (and so disconnects at the end). No address in a process that
+    is connected to Ray already (ray.init by its caller: a notebook, a test session): that
+    connection, left as it is."""
     import ray
 
+    if address is None and ray.is_initialized():
+        return workers or max(1, int(ray.cluster_resources().get("CPU", 1))), False
     # The runs' output is in their logs; Ray's notices (token authentication) are noise.
     quiet: dict[str, Any] = {"log_to_driver": False, "logging_level": logging.ERROR}
     if address is None:
         n_cpus = max(1, workers or default_workers())
         ray.init(address="local", num_cpus=n_cpus, include_dashboard=False, **quiet)
-        return n_cpus
+        return n_cpus, True
     try:
         ray.init(address=address, **quiet)
     except ConnectionError as exc:  # no cluster there: say so in one line
         first = next((ln for ln in str(exc).splitlines() if ln.strip()), "")
         raise SweepError(f"cannot join the Ray cluster at {address}: {first}") from None
-    return workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
+    return workers or max(1, int(ray.cluster_resources().get("CPU", 1))), True
 
 
 def _outcome(ref: Any, run: PlannedRun, out_dir: Path) -> RunOutcome:
@@ -101,13 +110,14 @@ def ray_backend(todo: Sequence[PlannedRun], out_dir: Path, command: Sequence[str
     """Each run a Ray task, `workers` in flight (default: the CPUs of the Ray instance).
 
     No address: a local Ray instance of `workers` CPUs (default: the machine's cores),
-    shut down at the end. An address (`HOST:PORT` of a head node, `auto`, or
+    shut down at the end; or, when this process is connected to Ray already, that
+    instance, which stays connected. An address (`HOST:PORT` of a head node, `auto`, or
     `ray://HOST:PORT`): that cluster, which stays up.
     """
     import ray
 
     out_dir = out_dir.resolve()  # the tasks' working directory is not the driver's
-    n_running = _connect(address, workers)
+    n_running, connected = _connect(address, workers)
     task = ray.remote(num_cpus=RUN_CPUS, max_retries=0)(make_run)  # make_run retries
     queue = list(todo)
     pending: dict[Any, PlannedRun] = {}
@@ -128,4 +138,5 @@ def ray_backend(todo: Sequence[PlannedRun], out_dir: Path, command: Sequence[str
             ray.wait(list(pending), num_returns=len(pending), timeout=CANCEL_WAIT_S)
         raise
     finally:
-        ray.shutdown()
+        if connected:
+            ray.shutdown()

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import copy
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -20,6 +20,15 @@ from sim.cli import main
 # The 50 s smoke ramp, ending with the profile (no drain): a few seconds of wall time.
 SMOKE = ("--profile", "smoke", "--set", "drain_s=0")
 WALL_KEYS = ("wall_s", "rtf")
+
+
+@pytest.fixture(scope="session", autouse=True)
+def ray_reports_nothing() -> Iterator[None]:
+    """The local Ray instances of the tests (test_sweep_ray*.py) report nothing anywhere
+    (CI has no network)."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("RAY_USAGE_STATS_ENABLED", "0")
+        yield
 
 
 @dataclass(frozen=True)
