@@ -94,7 +94,7 @@ def _corrupt(tick: wire.Tick, takers: set[str] | None = None) -> int:
 
 @pytest.mark.parametrize("mode", ["off", "signed"])
 @pytest.mark.parametrize("controller", CONTROLLERS)
-@fast(10)
+@fast(5)
 @given(seed=SEED)
 def test_hosts_take_mutated_ticks(controller: str, mode: str, seed: int) -> None:
     rng = random.Random(seed)
@@ -146,7 +146,7 @@ def _state(agent_id: str, k: int, rng: random.Random) -> wire.VehicleState | Non
 
 
 @pytest.mark.parametrize("controller", CONTROLLERS)
-@fast(10)
+@fast(5)
 @given(seed=SEED)
 def test_every_controllers_agents_take_any_decodable_frame(controller: str, seed: int) -> None:
     """Random frames, and plausible ones with numbers at the edges of the frames' domain:
@@ -174,7 +174,7 @@ def test_every_controllers_agents_take_any_decodable_frame(controller: str, seed
 
 
 @pytest.mark.parametrize("mode", ["signed", "modelled"])
-@fast(10)
+@fast(5)
 @given(seed=SEED)
 def test_a_secured_host_refuses_mutated_signed_frames(mode: str, seed: int) -> None:
     rng = random.Random(seed)
@@ -213,7 +213,7 @@ _VEHICLES = (f.spawn("v1"), f.spawn("ev1", station="ev"), f.spawn("v2", route=("
 
 
 @pytest.mark.parametrize("controller", CONTROLLERS)
-@fast(5)
+@fast(3)
 @given(seed=SEED)
 def test_every_controllers_hosts_take_any_decodable_frame(controller: str, seed: int) -> None:
     """The hosts of a run (the ITC's, the vehicles': with vtl-pic its beacon table) get

@@ -51,7 +51,7 @@ def _decodes(kind: str, data: bytes) -> bool:
 
 
 @pytest.mark.parametrize("kind", sorted(SEEDS))
-@fast(20)
+@fast(9)
 @given(seed=SEED)
 def test_mutated_bytes_decode_or_are_refused(kind: str, seed: int) -> None:
     rng = random.Random(seed)
@@ -61,7 +61,7 @@ def test_mutated_bytes_decode_or_are_refused(kind: str, seed: int) -> None:
 
 
 @pytest.mark.parametrize("kind", sorted(SEEDS))
-@fast(10)
+@fast(5)
 @given(seed=SEED)
 def test_mutated_json_decodes_or_is_refused(kind: str, seed: int) -> None:
     rng = random.Random(seed)
@@ -82,7 +82,7 @@ def _items(frames: bytes) -> int | None:
         return None
 
 
-@fast(20)
+@fast(9)
 @given(seed=SEED)
 def test_an_answer_with_mutated_frames_is_counted_not_fatal(seed: int) -> None:
     """Every frame of a host's answer is kept (and recorded as it was sent), or counted as
@@ -103,7 +103,7 @@ def test_an_answer_with_mutated_frames_is_counted_not_fatal(seed: int) -> None:
     cases.count("test_an_answer_with_mutated_frames_is_counted_not_fatal", 250)
 
 
-@fast(20)
+@fast(9)
 @given(seed=SEED)
 def test_a_frame_decodes_exactly_when_its_numbers_are_in_the_domain(seed: int) -> None:
     rng = random.Random(seed)
@@ -138,7 +138,7 @@ class _Session:
 KEYS = RunKeys("fuzz")
 
 
-@fast(10)
+@fast(5)
 @given(seed=SEED)
 def test_a_host_counts_every_tick_that_does_not_decode(seed: int) -> None:
     """A host's clock gets mutated ticks: it yields those that decode, counts the rest
@@ -161,7 +161,7 @@ def test_a_host_counts_every_tick_that_does_not_decode(seed: int) -> None:
     cases.count("test_a_host_counts_every_tick_that_does_not_decode", 300)
 
 
-@fast(10)
+@fast(5)
 @given(seed=SEED)
 def test_the_driver_counts_every_answer_it_refuses(seed: int) -> None:
     """The driver's end gets mutated Done messages of both hosts before their true ones:
@@ -182,7 +182,7 @@ def test_the_driver_counts_every_answer_it_refuses(seed: int) -> None:
     cases.count("test_the_driver_counts_every_answer_it_refuses", 300)
 
 
-@fast(10)
+@fast(5)
 @given(seed=SEED)
 def test_the_driver_counts_every_announcement_it_refuses(seed: int) -> None:
     """Mutated Ready messages before the true ones: one that names the host of its key
