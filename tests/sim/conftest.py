@@ -87,9 +87,10 @@ def shared_run(smoke_run: Callable[..., CliRun]) -> Callable[..., CliRun]:
 
 
 @pytest.fixture(scope="session")
-def reference(smoke_run: Callable[..., CliRun]) -> CliRun:
-    """The reference: smoke profile, seed 1, in one process."""
-    return smoke_run("--seed", "1")
+def reference(shared_run: Callable[..., CliRun]) -> CliRun:
+    """The reference: smoke profile, seed 1, in one process. Its controller, fixed, is the
+    default, and so is seed 1: the run of shared_run("--controller", "fixed") too."""
+    return shared_run("--controller", "fixed")
 
 
 @pytest.fixture(scope="session")
