@@ -16,6 +16,7 @@ from pathlib import Path
 import pytest
 
 from sim.cli import main
+from tests.sim.short_sweep import ShortSweep
 
 # The 50 s smoke ramp, ending with the profile (no drain): a few seconds of wall time.
 SMOKE = ("--profile", "smoke", "--set", "drain_s=0")
@@ -97,3 +98,13 @@ def reference(shared_run: Callable[..., CliRun]) -> CliRun:
 def reference_procs(smoke_run: Callable[..., CliRun]) -> CliRun:
     """The reference's configuration with ITC and vehicle hosts as separate processes."""
     return smoke_run("--seed", "1", "--layout", "procs")
+
+
+@pytest.fixture(scope="session")
+def short_runs(short_sweep: ShortSweep | None,
+               tmp_path_factory: pytest.TempPathFactory) -> dict[tuple[str, int], dict]:
+    """The summaries of the session's sweep of `short` runs (tests/sim/short_sweep.py), by
+    (case name, seed): the one tests/conftest.py started at the session's first test, or,
+    should there be none, one made now."""
+    sweep = short_sweep or ShortSweep.start(tmp_path_factory.mktemp("short"))
+    return sweep.summaries()

@@ -26,12 +26,13 @@ def test_actuated_leaves_the_network_alone(shared_run: Callable[..., CliRun]) ->
     assert run.summary["frames_sent"] > 0  # beacons still fly; the ITC sends nothing
 
 
-def test_etlsa_ev_waits_less_than_fixed(smoke_run: Callable[..., CliRun]) -> None:
-    fixed = smoke_run("--controller", "fixed", "--profile", "short")
-    etlsa = smoke_run("--controller", "etlsa", "--profile", "short")
-    assert fixed.summary["mean_wait_s_ev"] is not None  # the seed has EVs
-    assert etlsa.summary["collisions"] == 0
-    assert etlsa.summary["mean_wait_s_ev"] < fixed.summary["mean_wait_s_ev"]
+def test_etlsa_ev_waits_less_than_fixed(short_runs: dict[tuple[str, int], dict]) -> None:
+    """On `short`, seed 1, as `vtl run` makes it (its 120 s drain): the runs of the session's
+    sweep of `short` runs, whose fixed run test_vtl_ev_issue.py compares vtl-ev with."""
+    fixed, etlsa = short_runs[("fixed", 1)], short_runs[("etlsa", 1)]
+    assert fixed["mean_wait_s_ev"] is not None  # the seed has EVs
+    assert etlsa["collisions"] == 0
+    assert etlsa["mean_wait_s_ev"] < fixed["mean_wait_s_ev"]
 
 
 def test_human_fleet_drives_sumos_human_driver(reference: CliRun,

@@ -1,6 +1,8 @@
 """End to end, the issue's own check: `short` profile, seeds 1 and 2, against `fixed`.
 
-`vtl run` as a user makes it (its defaults), the runs made by `vtl sweep` two at a time.
+`vtl run` as a user makes it (its defaults), the runs made by `vtl sweep` two at a time:
+the session's sweep of `short` runs (tests/sim/conftest.py, SHORT_CASES), which
+test_baselines.py shares.
 What is asserted holds on both seeds; the issue's EV target (mean wait below 0.5 s) does
 not on this ramp and is not asserted for it: the EVs that wait do so queued beyond the
 control zone behind the backlog of 1600 pcu/lane/h, a demand about twice what the
@@ -10,53 +12,30 @@ ramp peaking at 1000 pcu/lane/h instead, it holds, and that is asserted.
 
 from __future__ import annotations
 
-import json
-from pathlib import Path
-
 import pytest
-
-from sim.cli import main
 
 pytestmark = pytest.mark.slow
 
 SEEDS = (1, 2)
 
 
-def _sweep(out: Path, grid: str, base: str = "") -> dict[tuple[str, int], dict]:
-    """The summaries of a sweep of the `short` profile, by (controller, seed)."""
-    spec = out.with_suffix(".toml")
-    spec.write_text(f'name = "{out.name}"\n[base]\nprofile = "short"\n{base}\n[grid]\n{grid}\n')
-    assert main(["sweep", str(spec), "--out", str(out), "--workers", "2", "-q"]) == 0
-    summaries = [json.loads(p.read_text()) for p in sorted(out.glob("*/summary.json"))]
-    return {(s["controller"], s["seed"]): s for s in summaries}
+@pytest.fixture(scope="module")
+def runs(short_runs: dict[tuple[str, int], dict]) -> dict[tuple[str, int], dict]:
+    """vtl-ev and fixed on both seeds, by (controller, seed)."""
+    return {(name, seed): short_runs[(name, seed)]
+            for name in ("vtl-ev", "fixed") for seed in SEEDS}
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[tuple[str, int], dict]:
-    runs = _sweep(tmp_path_factory.mktemp("issue") / "perfect",
-                  f'controller = ["vtl-ev", "fixed"]\nseed = {list(SEEDS)}')
-    assert len(runs) == 4
-    return runs
-
-
-def _vtl_ev_on_both_seeds(factory: pytest.TempPathFactory, name: str,
-                          base: str) -> dict[tuple[str, int], dict]:
-    """vtl-ev alone on the issue's seeds, with `base` (TOML lines) on top of its defaults."""
-    runs = _sweep(factory.mktemp("issue") / name, f"seed = {list(SEEDS)}",
-                  f'controller = "vtl-ev"\n{base}')
-    assert len(runs) == len(SEEDS)
-    return runs
+def lossy(short_runs: dict[tuple[str, int], dict]) -> dict[tuple[str, int], dict]:
+    """vtl-ev with 20 % loss on every frame (channel.loss = 0.2), on both seeds."""
+    return {("vtl-ev", seed): short_runs[("lossy", seed)] for seed in SEEDS}
 
 
 @pytest.fixture(scope="module")
-def lossy(tmp_path_factory: pytest.TempPathFactory) -> dict[tuple[str, int], dict]:
-    return _vtl_ev_on_both_seeds(tmp_path_factory, "lossy", '"channel.loss" = 0.2')
-
-
-@pytest.fixture(scope="module")
-def lower_peak(tmp_path_factory: pytest.TempPathFactory) -> dict[tuple[str, int], dict]:
-    return _vtl_ev_on_both_seeds(tmp_path_factory, "peak1000",
-                                 "volumes_pcu_per_lane_h = [400, 800, 1000, 800, 400]")
+def lower_peak(short_runs: dict[tuple[str, int], dict]) -> dict[tuple[str, int], dict]:
+    """vtl-ev on the ramp peaking at 1000 pcu/lane/h, on both seeds."""
+    return {("vtl-ev", seed): short_runs[("peak1000", seed)] for seed in SEEDS}
 
 
 @pytest.mark.parametrize("seed", SEEDS)
