@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import copy
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -17,10 +17,20 @@ import pytest
 
 from logs.reader import RunLog, iter_records
 from sim.cli import main
+from tests.sim.short_sweep import ShortSweep
 
 # The 50 s smoke ramp, ending with the profile (no drain): a few seconds of wall time.
 SMOKE = ("--profile", "smoke", "--set", "drain_s=0")
 WALL_KEYS = ("wall_s", "rtf")
+
+
+@pytest.fixture(scope="session", autouse=True)
+def ray_reports_nothing() -> Iterator[None]:
+    """The local Ray instances of the tests (test_sweep_ray*.py) report nothing anywhere
+    (CI has no network)."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("RAY_USAGE_STATS_ENABLED", "0")
+        yield
 
 
 @dataclass(frozen=True)
@@ -86,12 +96,23 @@ def shared_run(smoke_run: Callable[..., CliRun]) -> Callable[..., CliRun]:
 
 
 @pytest.fixture(scope="session")
-def reference(smoke_run: Callable[..., CliRun]) -> CliRun:
-    """The reference: smoke profile, seed 1, in one process."""
-    return smoke_run("--seed", "1")
+def reference(shared_run: Callable[..., CliRun]) -> CliRun:
+    """The reference: smoke profile, seed 1, in one process. Its controller, fixed, is the
+    default, and so is seed 1: the run of shared_run("--controller", "fixed") too."""
+    return shared_run("--controller", "fixed")
 
 
 @pytest.fixture(scope="session")
 def reference_procs(smoke_run: Callable[..., CliRun]) -> CliRun:
     """The reference's configuration with ITC and vehicle hosts as separate processes."""
     return smoke_run("--seed", "1", "--layout", "procs")
+
+
+@pytest.fixture(scope="session")
+def short_runs(short_sweep: ShortSweep | None,
+               tmp_path_factory: pytest.TempPathFactory) -> dict[tuple[str, int], dict]:
+    """The summaries of the session's sweep of `short` runs (tests/sim/short_sweep.py), by
+    (case name, seed): the one tests/conftest.py started at the session's first test, or,
+    should there be none, one made now."""
+    sweep = short_sweep or ShortSweep.start(tmp_path_factory.mktemp("short"))
+    return sweep.summaries()
