@@ -68,10 +68,20 @@ def _ramp(name: str, step_duration_s: float) -> VolumeProfile:
     return VolumeProfile(name=name, segments=segments)
 
 
+def _crowd() -> VolumeProfile:
+    """Demand far above what the junction serves, for long enough that its arms fill:
+    with experiments/crowd.toml's 2 km legs of 3 lanes, about 2000 vehicles at once at
+    the end (the scaling test of docs/performance.md)."""
+    levels = ((120.0, 400.0), (120.0, 800.0), (600.0, 1400.0))
+    return VolumeProfile(name="crowd", segments=tuple(
+        Segment(duration_s=d, pcu_per_lane_h=v) for d, v in levels))
+
+
 PROFILES: dict[str, VolumeProfile] = {
     "paper": _ramp("paper", 600.0),  # 10 min per volume level, 50 min in total
     "short": _ramp("short", 60.0),  # same ramp in 5 min, for quick runs and tests
     "smoke": _ramp("smoke", 10.0),  # the ramp in 50 s: checks that a set-up works end to end
+    "crowd": _crowd(),  # filling the arms: the network's vehicles from 0 to ~2000
 }
 
 

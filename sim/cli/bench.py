@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from sim.config import RunConfig, resolve_config
-from sim.pipeline.timing import STAGES
+from sim.pipeline.timing import CROWD_EDGES, STAGES
 from sim.sumo.driver import SumoDriver
 
 if TYPE_CHECKING:
@@ -53,6 +53,9 @@ class BenchResult:
     hosts: list[dict[str, Any]]  # per host: decode/agents/encode ms per step, cpu_s, rss
     vehicle_steps: int  # vehicles in the network, summed over the steps
     us_per_vehicle_step: float  # the full run's wall time per vehicle and step
+    # the same by vehicles in the network: per bin with steps in it, its vehicles
+    # [from, to), its steps, the mean vehicles in them and the wall time per vehicle-step
+    by_crowd: list[dict[str, Any]]
     frames_per_s: float  # frames sent per wall second
     copies_per_s: float  # copies delivered per wall second
     peak_rss_mb: float  # this process's (driver, in-process hosts)
@@ -117,6 +120,13 @@ def _result(cfg: RunConfig, result: RunResult, bare: float, driver: float) -> Be
               "cpu_s": h.cpu_s, "peak_rss_mb": h.peak_rss_mb} for h in timings.hosts]
     children = [h.peak_rss_mb for h in timings.hosts if h.peak_rss_mb is not None]
     vehicle_steps = timings.vehicle_steps
+    by_crowd = []
+    for i, (n_steps, n_vehicle_steps, ns) in enumerate(timings.by_crowd):
+        if n_steps and n_vehicle_steps:
+            upper = CROWD_EDGES[i + 1] if i + 1 < len(CROWD_EDGES) else None
+            by_crowd.append({"vehicles_from": CROWD_EDGES[i], "vehicles_to": upper,
+                             "steps": n_steps, "mean_vehicles": n_vehicle_steps / n_steps,
+                             "us_per_vehicle_step": ns / 1e3 / n_vehicle_steps})
     mcap_mb = result.mcap_path.stat().st_size / 1e6
     sim_s = summary["sim_time_s"]
     rtf = summary["rtf"]  # as vtl run says it: the whole loop's wall time
@@ -128,7 +138,7 @@ def _result(cfg: RunConfig, result: RunResult, bare: float, driver: float) -> Be
         sim_s=sim_s, steps=timings.steps, rtf_bare_sumo=bare, rtf_sumo_driver=driver,
         rtf_run=rtf, run_vs_bare=rtf / bare, run_vs_driver=rtf / driver, wall_s=wall_s,
         stages_ms_per_step=stages, hosts=hosts, vehicle_steps=vehicle_steps,
-        us_per_vehicle_step=wall_s * 1e6 / max(vehicle_steps, 1),
+        us_per_vehicle_step=wall_s * 1e6 / max(vehicle_steps, 1), by_crowd=by_crowd,
         frames_per_s=summary["frames_sent"] / wall_s,
         copies_per_s=summary["frames_delivered"] / wall_s,
         peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
@@ -161,6 +171,10 @@ def table(b: BenchResult) -> str:
                      f"ms/step{extra}")
     lines += [
         f"  {b.vehicle_steps} vehicle-steps: {b.us_per_vehicle_step:.1f} us of wall time each",
+        "  by vehicles in the network:   steps   mean vehicles   us per vehicle-step",
+        *(f"    {c['vehicles_from']:>5} - {c['vehicles_to'] or '':<5}         {c['steps']:7d}"
+          f"   {c['mean_vehicles']:13.0f}   {c['us_per_vehicle_step']:19.1f}"
+          for c in b.by_crowd),
         f"  {b.frames_per_s:,.0f} frames sent and {b.copies_per_s:,.0f} copies delivered per s",
         f"  peak memory {b.peak_rss_mb:.0f} MB"
         + (f" (largest host process {b.peak_rss_children_mb:.0f} MB)"
@@ -174,8 +188,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("bench", help="what a run costs here and where the time goes",
                        description=DESCRIPTION,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--controller", default="fixed", help="default: fixed")
-    p.add_argument("--profile", default="short", help="default: short")
+    p.add_argument("--config", type=Path, metavar="FILE",
+                   help="a run's TOML config, e.g. experiments/crowd.toml (2000 vehicles); "
+                        "the options below override it")
+    p.add_argument("--controller", help="default: the config's, else fixed")
+    p.add_argument("--profile", help="default: the config's, else short")
     p.add_argument("--layout", default="inproc", choices=("inproc", "procs"))
     p.add_argument("--vehicle-hosts", type=int, default=1, metavar="N",
                    help="with --layout procs: vehicle host processes (default 1)")
@@ -188,9 +205,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def command(args: argparse.Namespace) -> int:
-    cfg = resolve_config(None, [
-        f"controller={json.dumps(args.controller)}", f"profile={json.dumps(args.profile)}",
-        f"layout={json.dumps(args.layout)}", f"vehicle_hosts={args.vehicle_hosts}",
+    chosen = [f"{key}={json.dumps(value)}" for key, value in
+              (("controller", args.controller), ("profile", args.profile)) if value]
+    cfg = resolve_config(args.config, [
+        *chosen, f"layout={json.dumps(args.layout)}", f"vehicle_hosts={args.vehicle_hosts}",
         f"seed={args.seed}", f"drain_s={args.drain_s}", *args.sets])
     with tempfile.TemporaryDirectory(prefix="vtl-bench-") as tmp:
         result = bench(cfg, Path(tmp))

@@ -83,6 +83,8 @@ class RunTimings:
     stages_s: dict[str, float]  # sim.pipeline.timing.STAGES
     steps: int
     vehicle_steps: int  # vehicles in the network, summed over the steps
+    # per bin of sim.pipeline.timing.CROWD_EDGES: [steps, vehicle-steps, wall ns]
+    by_crowd: list[list[int]]
     sumo_s: float  # of the truth stage: SUMO's step
     truth_read_s: float  # ... and the read of its truth
     hosts: list[HostPerf]
@@ -337,7 +339,7 @@ class Run:
         timings = None
         if sim is not None and hosts is not None:
             timings = RunTimings(sim.times.seconds(), sim.times.steps, sim.times.vehicle_steps,
-                                 driver.sumo_ns / 1e9,
+                                 sim.times.by_crowd, driver.sumo_ns / 1e9,
                                  driver.read_ns / 1e9, hosts.perf())
         return RunResult(self.out_dir, self._summary_from_file(), self.out_dir / MCAP_FILE,
                          timings)

@@ -123,8 +123,7 @@ class CoSimulation:
         elif self.sink is not None:
             self.sink(record)
         times.lap("record")
-        times.steps += 1
-        times.vehicle_steps += len(truth.states)
+        times.end_step(len(truth.states))
         return record
 
     def flush(self) -> None:

@@ -6,6 +6,7 @@ prints them. Nothing here is part of a run's results.
 
 from __future__ import annotations
 
+import bisect
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -26,17 +27,35 @@ STAGES: dict[str, str] = {
 }
 
 
+# Bins of "vehicles in the network" for the cost per vehicle-step as the network fills
+# (vtl bench's scaling table): [edge_i, edge_i+1).
+CROWD_EDGES: tuple[int, ...] = (0, 50, 150, 250, 400, 750, 1250, 1750, 2250, 2750)
+
+
 class StageTimes:
-    """Nanoseconds of wall time per stage, summed over the steps taken."""
+    """Nanoseconds of wall time per stage, summed over the steps taken; and the whole
+    step's, binned by the vehicles in the network (CROWD_EDGES)."""
 
     def __init__(self) -> None:
         self.ns: dict[str, int] = dict.fromkeys(STAGES, 0)
         self.steps = 0
         self.vehicle_steps = 0  # vehicles in the network, summed over the steps
+        # per bin of CROWD_EDGES: [steps, vehicle-steps, wall ns of those steps]
+        self.by_crowd: list[list[int]] = [[0, 0, 0] for _ in CROWD_EDGES]
         self._last = 0
+        self._step_start = 0
 
     def start(self) -> None:
-        self._last = time.perf_counter_ns()
+        self._last = self._step_start = time.perf_counter_ns()
+
+    def end_step(self, vehicles: int) -> None:
+        """A step with `vehicles` in the network is over (after its last lap)."""
+        self.steps += 1
+        self.vehicle_steps += vehicles
+        bin_ = self.by_crowd[bisect.bisect_right(CROWD_EDGES, vehicles) - 1]
+        bin_[0] += 1
+        bin_[1] += vehicles
+        bin_[2] += self._last - self._step_start
 
     def lap(self, stage: str) -> None:
         """The time since the last lap (or start) goes to `stage`."""

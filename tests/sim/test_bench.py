@@ -33,4 +33,10 @@ def test_bench_prints_the_figures_as_json(layout: str,
     if layout == "procs":  # a process of its own reports its CPU time and memory
         assert all(h["cpu_s"] > 0 and h["peak_rss_mb"] > 0 for h in b["hosts"])
     assert b["vehicle_steps"] > 0 and b["frames_per_s"] > 0
+    crowd = b["by_crowd"]  # the same steps, by vehicles in the network
+    assert sum(c["steps"] for c in crowd) == b["steps"]  # each step in one bin
+    assert sum(c["mean_vehicles"] * c["steps"] for c in crowd) == pytest.approx(
+        b["vehicle_steps"])
+    for c in crowd:
+        assert c["vehicles_from"] <= c["mean_vehicles"] < (c["vehicles_to"] or float("inf"))
     assert b["mcap_mb"] > 0 and b["peak_rss_mb"] > 0

@@ -34,8 +34,14 @@ def test_segment_index_rejects_negative_time() -> None:
 def test_unknown_profile_names_the_choices() -> None:
     with pytest.raises(ValueError) as err:
         get_profile("rush")
-    assert str(err.value) == "unknown profile 'rush'; choose one of: paper, short, smoke"
-    assert set(PROFILES) == {"paper", "short", "smoke"}
+    assert str(err.value) == ("unknown profile 'rush'; choose one of: paper, short, smoke, "
+                              "crowd")
+    assert set(PROFILES) == {"paper", "short", "smoke", "crowd"}
+
+
+def test_crowd_rises_to_far_above_what_a_junction_serves() -> None:
+    volumes = [s.pcu_per_lane_h for s in get_profile("crowd").segments]
+    assert volumes == sorted(volumes) and volumes[-1] >= 1400
 
 
 def test_segment_validation() -> None:
