@@ -83,6 +83,16 @@ def _steps(name: str, step_s: float, volumes: tuple[float, ...]) -> VolumeProfil
 # 500-600 pcu/lane/h for today's controllers (docs/vtl-ev.md), 100 apart.
 CAPACITY_VOLUMES = (300.0, 400.0, 500.0, 600.0, 700.0, 800.0, 900.0, 1000.0)
 
+
+def _crowd() -> VolumeProfile:
+    """Demand far above what the junction serves, for long enough that its arms fill:
+    with experiments/crowd.toml's 2 km legs of 3 lanes, about 2000 vehicles at once at
+    the end (the scaling test of docs/performance.md)."""
+    levels = ((120.0, 400.0), (120.0, 800.0), (600.0, 1400.0))
+    return VolumeProfile(name="crowd", segments=tuple(
+        Segment(duration_s=d, pcu_per_lane_h=v) for d, v in levels))
+
+
 PROFILES: dict[str, VolumeProfile] = {
     "paper": _ramp("paper", 600.0),  # 10 min per volume level, 50 min in total
     "short": _ramp("short", 60.0),  # same ramp in 5 min, for quick runs and tests
@@ -90,6 +100,7 @@ PROFILES: dict[str, VolumeProfile] = {
     # Constant demand stepped up, 300 -> 1000 pcu/lane/h: 280 s a step, 37 min 20 s
     "capacity": _steps("capacity", 280.0, CAPACITY_VOLUMES),
     "capacity-short": _steps("capacity-short", 140.0, CAPACITY_VOLUMES),  # 140 s a step
+    "crowd": _crowd(),  # filling the arms: the network's vehicles from 0 to ~2000
 }
 
 

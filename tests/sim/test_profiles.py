@@ -35,8 +35,13 @@ def test_unknown_profile_names_the_choices() -> None:
     with pytest.raises(ValueError) as err:
         get_profile("rush")
     assert str(err.value) == ("unknown profile 'rush'; choose one of: paper, short, smoke, "
-                              "capacity, capacity-short")
-    assert set(PROFILES) == {"paper", "short", "smoke", "capacity", "capacity-short"}
+                              "capacity, capacity-short, crowd")
+    assert set(PROFILES) == {"paper", "short", "smoke", "capacity", "capacity-short", "crowd"}
+
+
+def test_crowd_rises_to_far_above_what_a_junction_serves() -> None:
+    volumes = [s.pcu_per_lane_h for s in get_profile("crowd").segments]
+    assert volumes == sorted(volumes) and volumes[-1] >= 1400
 
 
 def test_segment_validation() -> None:
