@@ -380,8 +380,8 @@ def _host(attack: at.AnyAttack, authority: Authority) -> AgentHost:
 def _verdicts(authority: Authority, frames: list[Frame], t_ns: int,
               to: str = "itc") -> dict[str, int]:
     screen = SecurityLayer(authority.host(road_side_units=("itc",)))
-    screen.screen([Delivery(arrival_t_ns=t_ns + 10**6, to=(to,), frame=x)  # type: ignore[arg-type]
-                   for x in frames], {}, {to})
+    screen.screen((to,), [Delivery(arrival_t_ns=t_ns + 10**6, to=(0,), frame=x)  # type: ignore[arg-type]
+                          for x in frames], {}, {to})
     return screen.report().verdicts
 
 
@@ -433,8 +433,8 @@ def test_a_replayed_ev_frame_is_refused_by_whoever_took_it_and_when_stale() -> N
     screen = SecurityLayer(authority.host(road_side_units=("itc",)))
 
     def take(t_ns: int, to: str) -> dict[str, int]:
-        screen.screen([Delivery(arrival_t_ns=t_ns, to=(to,), frame=x)  # type: ignore[arg-type]
-                       for x in frames], {}, {to})
+        screen.screen((to,), [Delivery(arrival_t_ns=t_ns, to=(0,), frame=x)  # type: ignore[arg-type]
+                              for x in frames], {}, {to})
         return screen.report().verdicts
 
     assert take(10 * STEP, "itc") == {"accepted": 2}  # the original
