@@ -113,8 +113,10 @@ def settings_line(config: dict) -> str:
 
     main = ("controller", "profile", "seed", "layout")
     head = ", ".join(f"{k} {config.get(k)}" for k in main)
-    defaults = dict(flatten(RunConfig().to_dict()))
-    changed = [f"{k}={json.dumps(v)}" for k, v in flatten(config)
+    # Both through JSON, as a summary's config went: tuples become lists, so a list
+    # field at its default compares equal to the default.
+    defaults = dict(flatten(json.loads(json.dumps(RunConfig().to_dict()))))
+    changed = [f"{k}={json.dumps(v)}" for k, v in flatten(json.loads(json.dumps(config)))
                if k not in main and defaults.get(k, object()) != v]
     return head + ("; non-default: " + ", ".join(changed) if changed else "; defaults otherwise")
 

@@ -190,3 +190,11 @@ def test_the_settings_line_names_every_setting_that_is_not_the_default() -> None
     assert "channel.loss=0.2" in line and "itc.fixed.green_s=20.0" in line
     assert "drain_s" not in line  # a default is not named
     assert settings_line(resolve_config().to_dict()).endswith("; defaults otherwise")
+
+
+def test_the_settings_line_of_a_summary_read_back_names_no_default_list() -> None:
+    """A summary's config comes back from JSON with lists where the defaults hold tuples."""
+    from sim.cli.commands import settings_line
+
+    config = json.loads(json.dumps(resolve_config(sets=["seed=2"]).to_dict()))
+    assert settings_line(config).endswith("; defaults otherwise")
