@@ -123,10 +123,11 @@ class _Vehicle:
     approaching: bool = False
 
 
-def with_config(summary: dict, config: dict) -> dict:
+def with_config(summary: dict, config: dict, versions: dict | None = None) -> dict:
     """A summary with the run's resolved configuration beside its figures (summary.json,
-    `vtl replay metrics`), so that two runs can be told apart from their summaries."""
-    return {**summary, "config": config}
+    `vtl replay metrics`), so that two runs can be told apart from their summaries; and
+    the versions of the code that made it (sim.provenance), where known."""
+    return {**summary, "config": config} | ({"versions": versions} if versions else {})
 
 
 def _mean(values: list[float] | list[int]) -> float | None:

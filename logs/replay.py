@@ -36,7 +36,9 @@ def metrics_from_log(path: Path) -> tuple[dict, RunLog]:
     if metrics.setup is None:
         raise _not_a_run_log(path)
     summary = metrics.summary()
-    return (with_config(summary, log.config) if "config" in log.metadata else summary), log
+    if "config" not in log.metadata:
+        return summary, log
+    return with_config(summary, log.config, log.metadata.get("versions")), log
 
 
 def ev_trips_from_log(path: Path) -> tuple[list[EvTrip], RunLog]:

@@ -688,6 +688,10 @@ def _cmd_report(args: argparse.Namespace) -> int:
         print(f"warning: {runs} made with older metrics (no depart delay or total delay; "
               "report.md names them): delete their directories and run the sweep again to "
               "compare like with like", file=sys.stderr)
+    if report.commits is not None:
+        from sim.studies.sweep import commits_text
+        print(f"warning: the runs were made by {len(report.commits)} versions of the code "
+              f"({commits_text(report.commits)}); report.md says so", file=sys.stderr)
     if report.queue is not None:
         for name in report.queue.missing:
             print(f"warning: {name} has no run.mcap: it is not in the queue over time",

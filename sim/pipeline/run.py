@@ -53,6 +53,7 @@ from sim.pipeline.hosts import (
 from sim.pipeline.record import StepRecorder
 from sim.pipeline.roster import FixedAgent, Roster
 from sim.pipeline.step import CoSimulation
+from sim.provenance import source_commit
 from sim.sumo.driver import SumoDriver
 from sim.sumo.files import ScenarioFiles, prepare_scenario
 from sim.sumo.network import lane_shapes
@@ -111,6 +112,7 @@ def versions(sumo_version: str) -> dict[str, str]:
 
     return {
         "vtl": version("vtl"),
+        "vtl_commit": source_commit(),
         "sumo": sumo_version,
         "eclipse-zenoh": version("eclipse-zenoh"),
         "mcap": version("mcap"),
@@ -158,6 +160,7 @@ class Run:
         self.progress = progress
         self.profile = cfg.volume_profile()  # the routes file's own, once it is read
         self.metrics = Metrics()
+        self._versions: dict[str, str] = {}  # of the code, the log's and summary's
         self._scenes: list[SceneRecording | LiveScene] = []  # Foxglove outputs, if asked
         self.hosts: ThreadHosts | ProcessHosts | None = None  # set once the hosts are started
         self.t_ns = 0  # sim time of the last step taken
@@ -211,7 +214,8 @@ class Run:
         recorder.metadata("run", {"name": self.name, "run_id": self.run_id,
                                   "seed": str(cfg.seed), "layout": cfg.layout})
         recorder.metadata("config", {"json": json.dumps(cfg.to_dict(), sort_keys=True)})
-        recorder.metadata("versions", versions(driver.version()))
+        self._versions = versions(driver.version())
+        recorder.metadata("versions", self._versions)
         for path in (files.net_file, files.routes_file, *files.additional_files):
             recorder.attach(path.name, path.read_bytes(), "application/xml")
         recorder.write("/run/setup", self._setup_record(files), 0)
@@ -392,7 +396,7 @@ class Run:
             t_ns)
         wall = self._wall(wall_start)
         recorder.write("/run/progress", rec.Progress(segment=rec.RUN_ENDED, wall_s=wall), t_ns)
-        summary = with_config(self.metrics.summary(), self.cfg.to_dict())
+        summary = with_config(self.metrics.summary(), self.cfg.to_dict(), self._versions)
         recorder.write_summary(summary, t_ns)
         write_atomic(self.out_dir / SUMMARY_FILE, json.dumps(summary, indent=2) + "\n")
 

@@ -26,8 +26,15 @@ from logs.reader import LogError, RunLog, iter_records
 from logs.records import GroundTruth, RunSetup
 from sim.config import RunConfig
 from sim.pipeline.run import MCAP_FILE
+from sim.provenance import UNKNOWN
 from sim.studies.common import ReportError, legend, pyplot, t95
-from sim.studies.sweep import RESULTS_CSV, RESULTS_PARQUET, RUNS_CSV, RUNS_PARQUET
+from sim.studies.sweep import (
+    RESULTS_CSV,
+    RESULTS_PARQUET,
+    RUNS_CSV,
+    RUNS_PARQUET,
+    commits_text,
+)
 
 __all__ = ["ReportError", "make_report", "t95"]
 
@@ -342,6 +349,7 @@ class Report:
     table: pd.DataFrame  # the aggregated table the report shows
     queue: QueueFigure | None = None  # None: drawn without the logs (--no-timeseries)
     older: tuple[str, ...] = ()  # runs made before the depart delay (report.older_runs)
+    commits: dict[str, int] | None = None  # runs per commit of the code, where several made them
 
 
 def older_runs(table: pd.DataFrame) -> list[str]:
@@ -465,6 +473,12 @@ def make_report(sweep_dir: Path, out_dir: Path | None = None, timeseries: bool =
                  f"{', '.join(older)}. Their segments are not comparable with the others'; "
                  "to compare like with like, delete their directories and run the sweep "
                  "again.", ""]
+    commits = code_commits(sweep_dir)
+    if commits is not None:
+        text += [f"Made by {len(commits)} versions of the code "
+                 f"({commits_text(commits)}): where a change between them changed a "
+                 "controller's results, its runs are not comparable; the runs table "
+                 "(runs.csv, column `vtl_commit`) says which made which.", ""]
     if "profile" in table.columns and (table["profile"] == "smoke").any():
         text += ["Runs of the `smoke` profile are here: its segments of 10 s are shorter "
                  "than a car takes to drive up to the junction, so their figures check a "
@@ -483,4 +497,14 @@ def make_report(sweep_dir: Path, out_dir: Path | None = None, timeseries: bool =
     text += _study_sections(sweep_dir, out_dir, x, figures)
     markdown = out_dir / REPORT_FILE
     markdown.write_text("\n".join(text))
-    return Report(out_dir, tuple(figures), markdown, agg, queue, tuple(older))
+    return Report(out_dir, tuple(figures), markdown, agg, queue, tuple(older), commits)
+
+
+def code_commits(sweep_dir: Path) -> dict[str, int] | None:
+    """Runs per commit of the code that made them (sim.provenance), where more than one
+    made the sweep's runs (or some do not say); None where one made them all."""
+    runs = load_runs(sweep_dir)
+    if runs is None or "vtl_commit" not in runs.columns:
+        return None
+    counts = runs["vtl_commit"].fillna(UNKNOWN).value_counts()
+    return {str(c): int(n) for c, n in counts.items()} if len(counts) > 1 else None

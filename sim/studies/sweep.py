@@ -34,6 +34,7 @@ from typing import Any
 import pandas as pd
 
 from sim.config import ConfigError, build_config, flatten, set_dotted
+from sim.provenance import UNKNOWN, source_commit
 from sim.studies.runs import (
     LOG_DIR,
     Backend,
@@ -222,6 +223,9 @@ class SweepProgress:
     # controller: runs of one controller take alike, those of two may differ 10-fold.
     pending: dict[str, str] = field(default_factory=dict)
     walls_by_controller: dict[str, list[float]] = field(default_factory=dict)
+    # Of the runs skipped (done before), those made by other code than this: their
+    # count per commit (sim.provenance; "unknown" for runs that do not say).
+    other_code: dict[str, int] = field(default_factory=dict)
 
     def made(self, outcome: RunOutcome) -> None:
         """Count a finished run (made, failed or skipped)."""
@@ -247,6 +251,19 @@ class SweepProgress:
         if not estimates:
             return 0.0
         return max(sum(estimates) / self.workers, max(estimates))
+
+
+def made_by(summary: dict) -> str:
+    """The commit of the code that made a run (sim.provenance), from its summary."""
+    versions = summary.get("versions")
+    commit = versions.get("vtl_commit") if isinstance(versions, dict) else None
+    return commit if isinstance(commit, str) and commit else UNKNOWN
+
+
+def commits_text(counts: dict[str, int]) -> str:
+    """Runs per commit, the most first: `commit 1a2b3c4 x 10, unknown x 2`."""
+    return ", ".join(f"{'commit ' + c[:7] + c[40:] if c != UNKNOWN else c} x {k}"
+                     for c, k in sorted(counts.items(), key=lambda ck: (-ck[1], ck[0])))
 
 
 def _fmt_s(seconds: float | None) -> str:
@@ -277,6 +294,12 @@ class ProgressDisplay:
         if outcome is not None and not outcome.ok:
             self._line(f"sweep {self.name}: run {outcome.run.name} failed after "
                        f"{outcome.attempts} attempts: {outcome.error}")
+        if outcome is None and p.other_code:
+            n = sum(p.other_code.values())
+            self._line(f"sweep {self.name}: warning: {n} of the runs skipped "
+                       f"{'was' if n == 1 else 'were'} made by other code than this "
+                       f"({commits_text(p.other_code)}); delete a run's directory to make "
+                       "it again with this code")
         if self.tty:
             filled = round(self.BAR * p.done / p.total) if p.total else self.BAR
             bar = "#" * filled + "-" * (self.BAR - filled)
@@ -359,10 +382,13 @@ def run_sweep(
     state = SweepProgress(total=len(runs), workers=max(1, workers or default_workers()))
     outcomes: list[RunOutcome] = []
     todo: list[PlannedRun] = []
+    here = source_commit()
     for run in runs:
-        if finished_summary(out_dir, run) is not None:
+        if (done := finished_summary(out_dir, run)) is not None:
             outcomes.append(RunOutcome(run, True, skipped=True))
             state.made(outcomes[-1])
+            if (commit := made_by(done)) != here:
+                state.other_code[commit] = state.other_code.get(commit, 0) + 1
         else:
             todo.append(run)
     state.pending = {run.name: run.cfg.controller for run in todo}
@@ -415,7 +441,7 @@ def run_row(run: PlannedRun, summary: dict) -> dict[str, Any]:
     """One row of the whole run's figures, then the run's config (and case)."""
     config = {key: _cell(value) for key, value in flatten(run.cfg.to_dict())}
     config |= {key: run.point[key] for key in CASE_COLUMNS if key in run.point}
-    row: dict[str, Any] = {"run_name": run.name}
+    row: dict[str, Any] = {"run_name": run.name, "vtl_commit": made_by(summary)}
     row |= {key: value for key, value in summary.items()
             if not isinstance(value, dict | list) and key != "run_name"}
     clash = set(row) & set(config)

@@ -24,7 +24,7 @@ from sim.studies.report import (
     series_label,
     t95,
 )
-from sim.studies.sweep import SweepResult, write_results
+from sim.studies.sweep import SweepResult, write_results, write_run_table
 from tests.sim.test_sweep import mini_sweep
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -226,3 +226,19 @@ def test_runs_made_before_the_depart_delay_are_named(
     assert make_report(tmp_path, timeseries=False).older == (old,)
     write_results(synthetic(seeds=2), tmp_path)  # all of today: nothing to say
     assert make_report(tmp_path, timeseries=False).older == ()
+
+
+def test_runs_made_by_several_versions_of_the_code_are_said_to_be(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    table = synthetic(seeds=2)
+    write_results(table, tmp_path)
+    names = sorted(table["run_name"].unique())
+    commits = ["a" * 40] * (len(names) - 1) + ["b" * 40 + "+dirty"]
+    write_run_table(pd.DataFrame({"run_name": names, "vtl_commit": commits}), tmp_path)
+    assert main(["report", str(tmp_path), "--no-timeseries"]) == 0
+    assert (f"the runs were made by 2 versions of the code (commit aaaaaaa x "
+            f"{len(names) - 1}, commit bbbbbbb+dirty x 1)") in capsys.readouterr().err
+    assert "Made by 2 versions of the code" in (tmp_path / "report" / REPORT_FILE).read_text()
+    write_run_table(pd.DataFrame({"run_name": names, "vtl_commit": ["a" * 40] * len(names)}),
+                    tmp_path)
+    assert make_report(tmp_path, timeseries=False).commits is None

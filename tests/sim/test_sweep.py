@@ -277,6 +277,33 @@ def test_sweep_run_again_skips_everything(mini: SweepResult,
     pd.testing.assert_frame_equal(pd.read_parquet(mini.out_dir / RESULTS_PARQUET), before)
 
 
+@pytest.mark.slow
+def test_a_sweep_says_which_runs_it_skipped_were_made_by_other_code(
+        mini: SweepResult, capsys: pytest.CaptureFixture[str]) -> None:
+    from sim.provenance import source_commit
+
+    path = mini.out_dir / mini.outcomes[0].run.name / "summary.json"
+    text = path.read_text()
+    summary = json.loads(text)
+    assert summary["versions"]["vtl_commit"] == source_commit()  # the worker's own code
+    runs = pd.read_parquet(mini.out_dir / "runs.parquet")
+    assert set(runs["vtl_commit"]) == {source_commit()}
+    sweep_file = write(mini.out_dir.parent, MINI, "other.toml")
+    try:
+        summary["versions"]["vtl_commit"] = "f" * 40
+        path.write_text(json.dumps(summary))
+        assert main(["sweep", str(sweep_file), "--out", str(mini.out_dir)]) == 0
+        err = capsys.readouterr().err
+        assert ("warning: 1 of the runs skipped was made by other code than this "
+                "(commit fffffff x 1)") in err
+        runs = pd.read_parquet(mini.out_dir / "runs.parquet")
+        assert sorted(runs["vtl_commit"]) == sorted([source_commit()] * 3 + ["f" * 40])
+    finally:
+        path.write_text(text)
+        assert main(["sweep", str(sweep_file), "--out", str(mini.out_dir), "-q"]) == 0
+    assert "made by other code" not in capsys.readouterr().err
+
+
 KILLER = """\
 import io, json, os, signal, sys, threading, time
 from pathlib import Path
