@@ -276,6 +276,8 @@ class RunConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
             data["itc"].pop("detection")  # nor those without misbehaviour detection
         if self.itc.window_late_s == self.itc.late_tolerance_s:
             data["itc"].pop("window_late_s")  # nor those whose windows budget the tolerance
+        if self.controller != "vtl-pic":  # it changes vtl-pic's runs only: the others'
+            data["agents"]["vtl_pic"].pop("election_hold_s")  # keep their names
         # A user's files by their content: the same path with other traffic is another run.
         for key in ("net_file", "routes_file"):
             path = data["network"][key]

@@ -32,6 +32,21 @@ def test_explicit_vehicle_fields_win_over_the_fleet() -> None:
     assert cfg.demand.ev.sigma == 0.5
 
 
+def test_runs_named_before_a_field_was_added_keep_their_names() -> None:
+    """Names of runs made by older code (e4e84f49 and 5c38df94 predate detection, the
+    attackers, security, the bus options, window_late_s and vtl-pic's election hold):
+    a sweep run again skips them. A field added with a default that keeps what runs did
+    must leave the digest as it was; one that changes them (vtl-pic's hold) renames them."""
+    assert resolve_config(sets=["controller=vtl-ev"]).run_name() == (
+        "vtl-ev-short-s1-inproc-e4e84f49")
+    assert resolve_config().run_name() == "fixed-short-s1-inproc-5c38df94"
+    pic = resolve_config(sets=["controller=vtl-pic"])
+    held = resolve_config(sets=["controller=vtl-pic", "agents.vtl_pic.election_hold_s=3"])
+    assert pic.digest() != held.digest()
+    assert resolve_config(sets=["agents.vtl_pic.election_hold_s=3"]).digest() == (
+        resolve_config().digest())  # fixed does not elect
+
+
 def test_fleet_changes_the_run_name() -> None:
     assert resolve_config(sets=["fleet=human"]).run_name() != resolve_config().run_name()
 
@@ -81,6 +96,7 @@ def test_other_volumes_name_the_run_and_leave_the_default_name_alone() -> None:
         data.pop(key)
     data["itc"].pop("detection")  # off: left out too
     data["itc"].pop("window_late_s")  # at the tolerance, as by default
+    data["agents"]["vtl_pic"].pop("election_hold_s")  # fixed does not elect
     canonical = json.dumps(data, sort_keys=True).encode()
     assert default.digest() == hashlib.blake2b(canonical, digest_size=4).hexdigest()
     # Misbehaviour detection on is another run (it may change what the ITC does)
