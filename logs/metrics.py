@@ -8,6 +8,7 @@ recomputed from its log are the same by construction. Definitions:
   arrival (or to the end of the run); mean over the vehicles due to depart in a
   segment (its departure time, not when it could enter: it belongs to that segment's
   demand; in older logs, when it entered), EVs and non-EVs apart (null when none).
+  `_arrived`: over those that arrived only, as SUMO's tripinfo has it.
 - time loss: SUMO's timeLoss of a vehicle when last seen (time lost against driving
   at the highest speed its lanes allow it; a halted step counts almost in full, so it
   is hardly ever below the waiting time); mean over the same vehicles as the waiting
@@ -90,6 +91,8 @@ class _Bucket:
     arrived: int = 0
     waits_ev: list[float] = field(default_factory=list)
     waits_nonev: list[float] = field(default_factory=list)
+    arrived_waits_ev: list[float] = field(default_factory=list)  # of those that arrived
+    arrived_waits_nonev: list[float] = field(default_factory=list)
     losses_ev: list[float] = field(default_factory=list)
     losses_nonev: list[float] = field(default_factory=list)
     delays_ev: list[float] = field(default_factory=list)
@@ -121,6 +124,7 @@ class _Vehicle:
     time_loss_s: float = 0.0
     depart_delay_s: float | None = None  # None: not in the log (older logs)
     approaching: bool = False
+    arrived: bool = False  # left the network at its destination
 
 
 def with_config(summary: dict, config: dict, versions: dict | None = None) -> dict:
@@ -277,6 +281,9 @@ class Metrics:
     def _on_Arrived(self, rec: r.Arrived, t_ns: int) -> None:
         for bucket in self._targets(t_ns):
             bucket.arrived += len(rec.ids)
+        for vid in rec.ids:
+            if (vehicle := self._vehicles.get(vid)) is not None:
+                vehicle.arrived = True
 
     def _on_Collisions(self, rec: r.Collisions, t_ns: int) -> None:
         for bucket in self._targets(t_ns):
@@ -384,6 +391,9 @@ class Metrics:
             buckets = [run] + ([segments_b[vehicle.segment]] if vehicle.segment >= 0 else [])
             for bucket in buckets:
                 (bucket.waits_ev if vehicle.is_ev else bucket.waits_nonev).append(vehicle.wait_s)
+                if vehicle.arrived:
+                    (bucket.arrived_waits_ev if vehicle.is_ev
+                     else bucket.arrived_waits_nonev).append(vehicle.wait_s)
                 if self._has_time_loss:
                     (bucket.losses_ev if vehicle.is_ev else bucket.losses_nonev).append(
                         vehicle.time_loss_s)
@@ -467,6 +477,9 @@ class Metrics:
             "arrived": b.arrived,
             "mean_wait_s_ev": _mean(b.waits_ev),
             "mean_wait_s_nonev": _mean(b.waits_nonev),
+            # SUMO's tripinfo (the paper's scripts): of the vehicles that arrived only
+            "mean_wait_s_ev_arrived": _mean(b.arrived_waits_ev),
+            "mean_wait_s_nonev_arrived": _mean(b.arrived_waits_nonev),
             "mean_time_loss_s_ev": _mean(b.losses_ev),
             "mean_time_loss_s_nonev": _mean(b.losses_nonev),
             "mean_depart_delay_s_ev": _mean(b.delays_ev),

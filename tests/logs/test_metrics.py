@@ -238,3 +238,16 @@ def test_the_second_halfs_throughput_counts_its_own_crossings() -> None:
     seg = _backlog_run(cross_every_s=2)["segments"][0]
     assert seg["throughput_pcu_ln_h"] == pytest.approx(9 * 3600.0 / 20)
     assert seg["throughput_2nd_half_pcu_ln_h"] == pytest.approx(5 * 3600.0 / 10)
+
+
+def test_tripinfos_wait_counts_only_the_vehicles_that_arrived() -> None:
+    """SUMO's tripinfo, which the paper's scripts read, has a line for an arrived vehicle
+    only: the car still halted at the end is in the project's wait, not in tripinfo's."""
+    m = _fed(None)
+    assert m.summary()["mean_wait_s_nonev_arrived"] is None  # nobody arrived yet
+    m("/sim/arrived", rec.Arrived(ids=["e1"]), 4 * STEP_NS)
+    s = m.summary()
+    assert s["mean_wait_s_ev_arrived"] == 0.0 and s["mean_wait_s_nonev_arrived"] is None
+    assert s["mean_wait_s_nonev"] == pytest.approx(0.2)  # the car, not arrived, still counts
+    m("/sim/arrived", rec.Arrived(ids=["c1"]), 5 * STEP_NS)
+    assert m.summary()["segments"][0]["mean_wait_s_nonev_arrived"] == pytest.approx(0.2)
