@@ -63,9 +63,16 @@ class VolumeProfile(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
         return min(index, len(self.segments) - 1)
 
 
-def _ramp(name: str, step_duration_s: float) -> VolumeProfile:
-    """The paper's 400 -> 800 -> 1600 -> 800 -> 400 pcu/lane/h ramp."""
-    volumes = (400.0, 800.0, 1600.0, 800.0, 400.0)
+PAPER_VOLUMES = (400.0, 800.0, 1600.0, 800.0, 400.0)
+# A ramp of the paper's shape whose peak the built-in junction can serve: 1600 pcu/lane/h
+# on all eight lanes is about twice what any controller here serves (the saturation
+# test), so the paper's peak measures how queues grow, not how a controller serves.
+SERVABLE_VOLUMES = (300.0, 500.0, 700.0, 500.0, 300.0)
+
+
+def _ramp(name: str, step_duration_s: float,
+          volumes: tuple[float, ...] = PAPER_VOLUMES) -> VolumeProfile:
+    """The paper's 400 -> 800 -> 1600 -> 800 -> 400 pcu/lane/h ramp (or other volumes)."""
     segments = tuple(Segment(duration_s=step_duration_s, pcu_per_lane_h=v) for v in volumes)
     return VolumeProfile(name=name, segments=segments)
 
@@ -97,6 +104,8 @@ PROFILES: dict[str, VolumeProfile] = {
     "paper": _ramp("paper", 600.0),  # 10 min per volume level, 50 min in total
     "short": _ramp("short", 60.0),  # same ramp in 5 min, for quick runs and tests
     "smoke": _ramp("smoke", 10.0),  # the ramp in 50 s: checks that a set-up works end to end
+    # The paper's ramp with a peak the junction serves, 300 -> 700 -> 300, 600 s a level
+    "servable": _ramp("servable", 600.0, SERVABLE_VOLUMES),
     # Constant demand stepped up, 300 -> 1000 pcu/lane/h: 280 s a step, 37 min 20 s
     "capacity": _steps("capacity", 280.0, CAPACITY_VOLUMES),
     "capacity-short": _steps("capacity-short", 140.0, CAPACITY_VOLUMES),  # 140 s a step

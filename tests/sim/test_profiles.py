@@ -35,8 +35,12 @@ def test_unknown_profile_names_the_choices() -> None:
     with pytest.raises(ValueError) as err:
         get_profile("rush")
     assert str(err.value) == ("unknown profile 'rush'; choose one of: paper, short, smoke, "
-                              "capacity, capacity-short, crowd")
-    assert set(PROFILES) == {"paper", "short", "smoke", "capacity", "capacity-short", "crowd"}
+                              "servable, capacity, capacity-short, crowd")
+    assert set(PROFILES) == {"paper", "short", "smoke", "capacity", "capacity-short", "crowd",
+                             "servable"}
+    servable = PROFILES["servable"]
+    assert [s.pcu_per_lane_h for s in servable.segments] == [300.0, 500.0, 700.0, 500.0, 300.0]
+    assert servable.duration_s == PROFILES["paper"].duration_s
 
 
 def test_crowd_rises_to_far_above_what_a_junction_serves() -> None:
