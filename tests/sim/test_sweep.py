@@ -167,6 +167,14 @@ def test_experiment_files_parse() -> None:
     assert set(paper.grid["controller"]) == {"vtl-ev", "vtl-pic", "etlsa", "fixed", "actuated"}
     assert len(paper.grid["seed"]) == 5
     assert len(plan(load_sweep(root / "mini.toml"))) == 4
+    runs_configs = {"crowd.toml"}  # a run's config (vtl run / vtl bench --config)
+    for path in sorted(root.glob("*.toml")):  # every study ready to run: each plans
+        if path.name in runs_configs:
+            assert resolve_config(path).profile == "crowd"
+        else:
+            assert plan(load_sweep(path)), path.name
+    servable = plan(load_sweep(root / "servable.toml"))
+    assert len(servable) == 25 and {r.cfg.profile for r in servable} == {"servable"}
 
 
 # -- results tables and progress ------------------------------------------------------
