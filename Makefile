@@ -6,7 +6,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test lint bench clean
+.PHONY: run test lint bench results clean
 
 $(STAMP): pyproject.toml Makefile
 	$(PYTHON) -m venv $(VENV)
@@ -26,6 +26,17 @@ test: lint
 
 bench: $(STAMP)
 	$(BIN)/vtl bench
+
+# docs/results.md from a clean clone: every sweep that backs it (hours on 2 cores; a
+# sweep run again skips the runs it has), then the page and its figures.
+SWEEP_OPTS ?=
+results: $(STAMP)
+	$(BIN)/vtl sweep experiments/paper.toml --out runs/paper $(SWEEP_OPTS)
+	$(BIN)/vtl sweep experiments/servable.toml --out runs/servable $(SWEEP_OPTS)
+	$(BIN)/vtl sweep experiments/capacity.toml --out runs/capacity $(SWEEP_OPTS)
+	$(BIN)/vtl sweep experiments/faults.toml --out runs/faults $(SWEEP_OPTS)
+	$(BIN)/vtl results --paper runs/paper --servable runs/servable \
+		--capacity runs/capacity --faults runs/faults --out docs
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

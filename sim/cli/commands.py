@@ -403,6 +403,25 @@ def _add_report_parser(sub: argparse._SubParsersAction) -> None:
                         "anyway)")
 
 
+def _add_results_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "results", help="docs/results.md: the paper's claims checked, from the sweeps",
+        description="Write the results page (results.md, its figures under results/) from "
+                    "the sweeps that back it: the paper's comparison and the servable ramp, "
+                    "each with the table of the paper's claims (our figure, its 95 % "
+                    "interval over seeds and a verdict), the saturation test and the fault "
+                    "study's where-it-breaks table. A sweep not given is said to be missing. "
+                    "`make results` runs every sweep, then this.")
+    for key, what in (("paper", "experiments/paper.toml"),
+                      ("servable", "experiments/servable.toml"),
+                      ("capacity", "experiments/capacity.toml"),
+                      ("faults", "experiments/faults.toml")):
+        p.add_argument(f"--{key}", type=Path, metavar="DIR",
+                       help=f"the output directory of `vtl sweep {what}`")
+    p.add_argument("--out", type=Path, metavar="DIR", default=Path("docs"),
+                   help="where results.md and results/ go (default: docs)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="vtl", description=DESCRIPTION,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -412,6 +431,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_config_parser(sub)
     _add_sweep_parser(sub)
     _add_report_parser(sub)
+    _add_results_parser(sub)
     add_bench_parser(sub)
     return parser
 
@@ -673,6 +693,22 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     return 1 if result.failed else 0
 
 
+def _cmd_results(args: argparse.Namespace) -> int:
+    from sim.studies.report import ReportError
+    from sim.studies.results_page import make_results_page
+
+    writable_dir(args.out)
+    sweeps = {key: getattr(args, key) for key in ("paper", "servable", "capacity", "faults")
+              if getattr(args, key) is not None}
+    try:
+        page = make_results_page(sweeps, args.out)
+    except ReportError as exc:
+        print(f"vtl: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"wrote {page} (figures under {page.parent / 'results'}/)")
+    return 0
+
+
 def _cmd_report(args: argparse.Namespace) -> int:
     from sim.studies.report import ReportError, make_report
 
@@ -718,6 +754,8 @@ def _command(args: argparse.Namespace) -> int:
         return _cmd_sweep(args)
     if args.command == "report":
         return _cmd_report(args)
+    if args.command == "results":
+        return _cmd_results(args)
     if args.command == "bench":
         return bench_command(args)
     if args.command == "config":

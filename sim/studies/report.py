@@ -86,7 +86,15 @@ FIGURES = (
 # times do not count (docs/metrics.md).
 ENTERED = MetricFigure("departed", "", "Vehicles entered", "per segment")
 NEVER_ENTERED = MetricFigure("never_entered", "", "Never entered", "per segment")
-COLUMNS = (*FIGURES, ENTERED, NEVER_ENTERED)
+# Table only: the waiting time as SUMO's tripinfo has it (the paper's scripts read it),
+# of the vehicles that arrived only, beside the project's over all the demand.
+TRIPINFO_WAITS = (
+    MetricFigure("mean_wait_s_nonev_arrived", "", "Mean wait of non-EVs that arrived "
+                 "(tripinfo)", "s"),
+    MetricFigure("mean_wait_s_ev_arrived", "", "Mean wait of EVs that arrived (tripinfo)",
+                 "s"),
+)
+COLUMNS = (*FIGURES, *TRIPINFO_WAITS, ENTERED, NEVER_ENTERED)
 
 
 # -- the table ---------------------------------------------------------------------

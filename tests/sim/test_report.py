@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import shutil
 from pathlib import Path
 
@@ -242,3 +243,21 @@ def test_runs_made_by_several_versions_of_the_code_are_said_to_be(
     write_run_table(pd.DataFrame({"run_name": names, "vtl_commit": ["a" * 40] * len(names)}),
                     tmp_path)
     assert make_report(tmp_path, timeseries=False).commits is None
+
+
+@pytest.mark.slow
+def test_the_results_page_holds_the_claims_and_each_sweeps_report(
+        mini: SweepResult, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    docs = tmp_path / "docs"
+    assert main(["results", "--paper", str(mini.out_dir), "--out", str(docs)]) == 0
+    page = (docs / "results.md").read_text()
+    assert "## The paper's comparison (`experiments/paper.toml`)" in page
+    assert "| VTL+EV's non-EVs wait less than ETLSA's | " in page  # every claim has a row
+    assert "| not measured |" in page  # the mini sweep has no ETLSA
+    assert "Not made for this page yet." in page  # the servable ramp, among others
+    links = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", page)
+    assert links and all(link.startswith("results/paper/") for link in links)
+    assert all((docs / link).read_bytes().startswith(PNG_MAGIC) for link in links)
+    assert "Mean wait of non-EVs that arrived (tripinfo)" in page  # both definitions
+    assert main(["results", "--out", str(docs)]) == 2
+    assert "no sweep given" in capsys.readouterr().err
