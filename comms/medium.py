@@ -46,7 +46,6 @@ _LEFT = REASONS.index(RECEIVER_LEFT)
 
 IntArray = npt.NDArray[np.int64]
 FloatArray = npt.NDArray[np.float64]
-_NONE = np.zeros(0, dtype=np.float64)
 
 
 @dataclass
@@ -85,43 +84,6 @@ class Copies:
         frames = self.frames
         return [(frames[i], rx, v) for i, rx, v in zip(
             self.frame_i.tolist(), self.receiver.tolist(), self.value.tolist(), strict=True)]
-
-
-@dataclass(frozen=True)
-class CopyColumns:
-    """Copies as record columns (for /v2x/delivered and /v2x/dropped)."""
-
-    frame_type: list[str]
-    sender: list[str]
-    seq: list[int]
-    receiver: list[str]
-    send_t_ns: IntArray
-    value: IntArray
-    distance_m: FloatArray
-
-
-def copy_columns(chunks: list[Copies]) -> CopyColumns:
-    """The columns of many chunks of copies, in order, expanded from per-frame values."""
-    types, senders, seqs, send_ts, receivers, values, distances = [], [], [], [], [], [], []
-    for c in chunks:
-        if not len(c):
-            continue
-        types.append(np.array([frame_type_name(f) for f in c.frames], dtype=object)[c.frame_i])
-        senders.append(np.array([f.sender_id for f in c.frames], dtype=object)[c.frame_i])
-        seqs.append(np.fromiter((f.seq for f in c.frames), np.int64, len(c.frames))[c.frame_i])
-        send_ts.append(c.send_t_ns[c.frame_i])
-        receivers.append(c.receiver)
-        values.append(c.value)
-        distances.append(c.distance_m)
-    if not types:
-        empty = np.zeros(0, dtype=np.int64)
-        return CopyColumns([], [], [], [], empty, empty, _NONE)
-    return CopyColumns(
-        frame_type=np.concatenate(types).tolist(), sender=np.concatenate(senders).tolist(),
-        seq=np.concatenate(seqs).tolist(), receiver=np.concatenate(receivers).tolist(),
-        send_t_ns=np.concatenate(send_ts), value=np.concatenate(values),
-        distance_m=np.concatenate(distances),
-    )
 
 
 @dataclass

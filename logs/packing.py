@@ -61,6 +61,7 @@ import numpy.typing as npt
 
 from comms.frames import FRAME_TYPES, Frame
 from logs import records as r
+from logs.copy_block import CopyBlock
 
 PACKED_ENCODING = "msgpack"
 I64 = npt.NDArray[np.int64]
@@ -1041,9 +1042,8 @@ class Packing:
                 == n) or len(rec.distance_m) not in (0, n) or (
                 delivered and len(rec.sent_ns) not in (0, n)):
             raise PackError("copies whose columns are not one per copy")
-        state = self._copies[topic]
+        names = self._copies[topic].names
         new: list[str] = []
-        names = state.names
         seq = _ints(rec.seq)
         sent = _ints(rec.sent_ns) if delivered and rec.sent_ns else None
         ft_o = np.asarray(rec.frame_type, dtype=object)
@@ -1055,7 +1055,87 @@ class Packing:
         r_ft = names.codes(ft_o[starts].tolist(), new)
         r_sender = names.codes(tx_o[starts].tolist(), new)
         receiver = names.codes(rec.receiver, new)
-        reason = names.codes(rec.reason, new) if not delivered else None
+        copy_col = _ints(rec.latency_ns) if delivered else names.codes(rec.reason, new)
+        distance = np.asarray(rec.distance_m, dtype=np.float64)
+        return self._pack_copy_columns(topic, t_ns, new, seq, sent, change, starts, r_ft,
+                                       r_sender, receiver, copy_col, distance)
+
+    def pack_block(self, topic: str, block: CopyBlock, t_ns: int) -> bytes:
+        """A step's copies (logs.copy_block) as the packed message their record packs to
+        (`pack(topic, block.record(), t_ns)`, which is what is written when it cannot be
+        packed), packed from the block's arrays."""
+        sizes = [len(self._names.names), *(len(c.names.names) for c in self._copies.values())]
+        packed: msgspec.Struct | None = None
+        try:
+            with np.errstate(all="ignore"):
+                packed = self._pack_block(topic, block, t_ns)
+        except PackError as exc:
+            self.count_as_it_is(topic, str(exc))
+        except Exception as exc:  # a bug: as pack() does
+            if self.strict:
+                raise
+            self.count_as_it_is(topic, f"{type(exc).__name__}: {exc}", unexpected=True)
+        if packed is None:
+            self._rollback(sizes)
+            packed = PACKED[topic](plain=self._encoder.encode(block.record()))  # type: ignore[call-arg]
+        return self._encoder.encode(packed)
+
+    def _pack_block(self, topic: str, block: CopyBlock, t_ns: int) -> PackedCopies:
+        delivered = topic == "/v2x/delivered"
+        if block.delivered != delivered:
+            raise PackError(f"a block of {'delivered' if block.delivered else 'dropped'} "
+                            f"copies on {topic}")
+        try:
+            c = block.columns()
+        except ValueError as exc:
+            raise PackError(f"a damaged block ({exc})") from None
+        n = len(c.sender)
+        if not n:
+            raise PackError("no copies")
+        if not (len(c.frame_type) == len(c.seq) == len(c.receiver) == len(c.value)
+                == len(c.distance_m) == n) or (delivered and len(c.sent_ns) != n):
+            raise PackError("copies whose columns are not one per copy")
+        codes = np.concatenate([c.frame_type, c.sender, c.receiver,
+                                c.value if not delivered else c.frame_type[:0]])
+        if codes.min() < 0 or codes.max() >= len(block.names):
+            raise PackError("a code past the block's names")
+        seq, sent = c.seq, (c.sent_ns if delivered else None)
+        ft, tx = c.frame_type, c.sender
+        change = (seq[1:] != seq[:-1]) | (tx[1:] != tx[:-1]) | (ft[1:] != ft[:-1])
+        if sent is not None:
+            change |= sent[1:] != sent[:-1]
+        starts = np.flatnonzero(np.concatenate([[True], change]))
+        names = self._copies[topic].names
+        new: list[str] = []
+        table = np.full(len(block.names), -1, dtype=np.int64)
+
+        def topic_codes(local: npt.NDArray[np.int32]) -> I64:
+            """The codes of the block's names in the topic's table; names new to it are
+            added in the order they first come, as `_Names.codes` of the names would."""
+            unique, first = np.unique(local, return_index=True)
+            in_order = unique[np.argsort(first)]
+            table[in_order] = names.codes([block.names[i] for i in in_order.tolist()], new)
+            return table[local]
+
+        r_ft = topic_codes(ft[starts])
+        r_sender = topic_codes(tx[starts])
+        receiver = topic_codes(c.receiver)
+        copy_col = c.value.astype(np.int64) if delivered else topic_codes(c.value)  # type: ignore[arg-type]
+        return self._pack_copy_columns(topic, t_ns, new, seq.astype(np.int64), sent, change,
+                                       starts, r_ft, r_sender, receiver, copy_col,
+                                       c.distance_m)
+
+    def _pack_copy_columns(self, topic: str, t_ns: int, new: list[str], seq: I64,
+                           sent: I64 | None, change: npt.NDArray[np.bool_], starts: I64,
+                           r_ft: I64, r_sender: I64, receiver: I64, copy_col: I64,
+                           distance: F64) -> PackedCopies:
+        """Copies packed from their columns: the topic's name codes of each run's frame
+        type and sender and of each copy's receiver; per copy its seq, send time (None:
+        not recorded), latency or reason code, distance (empty: not recorded)."""
+        delivered = topic == "/v2x/delivered"
+        state = self._copies[topic]
+        names = state.names
+        n = len(receiver)
         state.grow()
         run_of = np.cumsum(np.concatenate([[0], change]))
         present = np.zeros(len(names.names), dtype=bool)
@@ -1077,17 +1157,16 @@ class Packing:
             out["receiver"] = pack_deltas(rr)
         r_seq = seq[starts]
         r_sent = sent[starts] if sent is not None else None
-        if len(rec.distance_m):
+        if len(distance):
             pred = self._distances(state, r_sender, receiver, run_of, r_sent)
-            out["distance_m"] = pack_floats(rec.distance_m, pred, DISTANCE_PLACES)
+            out["distance_m"] = pack_floats(distance, pred, DISTANCE_PLACES)
         # Per run: type, sender, seq, send time; per copy: latency or reason.
         per_run = np.stack([r_ft, r_sender, r_seq, r_sent if r_sent is not None else r_seq])
         run_pred = _delta_pred(per_run, np.array([0, 0, 0, t_ns]))
         run_pred[2] = state.seq[r_sender] + 1
         run_cols = _put_rows([_INT] * 4, [0] * 4, [False, False, True, False],
                              per_run - run_pred)
-        copy_col = _ints(rec.latency_ns) if delivered else reason
-        copy_res = copy_col - _delta_pred(copy_col, 0)  # type: ignore[operator, arg-type]
+        copy_res = copy_col - _delta_pred(copy_col, 0)
         out["latency_ns" if delivered else "reason"] = _put_rows(
             [_INT], [0], [False], copy_res.reshape(1, -1))[0]
         if r_sent is not None:

@@ -28,6 +28,7 @@ from typing import IO, Any
 import msgspec
 from mcap.writer import CompressionType, Writer
 
+from logs.copy_block import CopyBlock
 from logs.packing import PACKED, PACKED_ENCODING, Packing, packed_schema
 from logs.records import TOPICS
 
@@ -42,7 +43,8 @@ _TOPICS = list(TOPICS)  # a topic's number on the pipe
 # The pipe to a background writer: frames of (what, topic number, t_ns, length), then
 # `length` bytes.
 _FRAME = struct.Struct("<BHqI")
-_JSON, _RECORD, _METADATA, _ATTACHMENT, _SUMMARY_JSON = range(5)
+_JSON, _RECORD, _METADATA, _ATTACHMENT, _SUMMARY_JSON, _BLOCK = range(6)
+_BLOCKS = msgspec.msgpack.Decoder(CopyBlock)  # a step's copies as a block (logs.copy_block)
 _FLUSH_BYTES = 1 << 16  # hand over at least this much at once (one write per step or so)
 _PIPE_BYTES = 1 << 20  # the pipe's buffer (Linux), so the caller seldom waits
 _CLOSE_S = 120.0  # how long the writer may take to finish the file once its pipe closes
@@ -86,6 +88,10 @@ class _Log:
         else:
             data = self._json.encode(record)
         self.message(topic, data, t_ns)
+
+    def block(self, topic: str, block: CopyBlock, t_ns: int) -> None:
+        assert self.packing is not None and topic in PACKED
+        self.message(topic, self.packing.pack_block(topic, block, t_ns), t_ns)
 
     def metadata(self, name: str, data: dict[str, str]) -> None:
         self._writer.add_metadata(name=name, data=data)
@@ -163,6 +169,23 @@ class Recorder:
                 self._log.record(topic, record, t_ns)
         for sink in self._sinks:
             sink(topic, record, t_ns)
+
+    def write_copies(self, topic: str, block: CopyBlock, t_ns: int) -> None:
+        """Record a step's copies (/v2x/delivered or /v2x/dropped) given as a block
+        (logs.copy_block): packed from its arrays where the topic is packed; the sinks get
+        its record, and a log written unpacked too."""
+        if not self.packs(topic):
+            self.write(topic, block.record(), t_ns)
+            return
+        if self._pipe is not None:
+            self._pipe.send(_BLOCK, _TOPICS.index(topic), t_ns, self._msgpack.encode(block))
+        else:
+            assert self._log is not None
+            self._log.block(topic, block, t_ns)
+        if self._sinks:
+            record = block.record()
+            for sink in self._sinks:
+                sink(topic, record, t_ns)
 
     def write_summary(self, summary: dict, t_ns: int) -> None:
         data = json.dumps(summary).encode()
@@ -318,6 +341,8 @@ def _copy(stdin: IO[bytes], log: _Log,
         elif what == _RECORD:
             topic = _TOPICS[topic_i]
             log.message(topic, _packed(log, decoders[topic], topic, data, t_ns), t_ns)
+        elif what == _BLOCK:
+            log.block(_TOPICS[topic_i], _BLOCKS.decode(data), t_ns)
         elif what == _METADATA:
             name, meta = msgspec.msgpack.decode(data)
             log.metadata(name, meta)

@@ -9,11 +9,10 @@ messages rejected, by reason; the faults that started or ended.
 
 from __future__ import annotations
 
-import numpy as np
-
-from comms.medium import StepRadioLog, copy_columns
+from comms.medium import StepRadioLog
 from comms.security.envelope import merge_reports
 from logs import records as rec
+from logs.copy_block import copy_block
 from logs.recorder import Recorder
 from sim.pipeline.step import StepRecord
 
@@ -79,20 +78,11 @@ class StepRecorder:
                 frames=[f for _, f in pairs]), t)  # type: ignore[misc]
 
     def _radio(self, radio: StepRadioLog, t: int) -> None:
-        if radio.delivered_chunks:
-            d = copy_columns(radio.delivered_chunks)
-            if d.sender:
-                self.recorder.write("/v2x/delivered", rec.Delivered(
-                    frame_type=d.frame_type, sender=d.sender, seq=d.seq, receiver=d.receiver,
-                    latency_ns=(d.value - d.send_t_ns).tolist(),
-                    distance_m=np.round(d.distance_m, 1).tolist(),
-                    sent_ns=d.send_t_ns.tolist(),
-                ), t)
-        if radio.dropped_chunks:
-            x = copy_columns(radio.dropped_chunks)
-            if x.sender:
-                self.recorder.write("/v2x/dropped", rec.Dropped(
-                    frame_type=x.frame_type, sender=x.sender, seq=x.seq, receiver=x.receiver,
-                    reason=np.array(radio.reasons, dtype=object)[x.value].tolist(),
-                    distance_m=np.round(x.distance_m, 1).tolist(),
-                ), t)
+        """The step's copies, as blocks of columns (logs.copy_block): no Python object per
+        copy on the way to the log's writer."""
+        delivered = copy_block(radio.delivered_chunks, delivered=True)
+        if delivered is not None:
+            self.recorder.write_copies("/v2x/delivered", delivered, t)
+        dropped = copy_block(radio.dropped_chunks, delivered=False, reasons=radio.reasons)
+        if dropped is not None:
+            self.recorder.write_copies("/v2x/dropped", dropped, t)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import math
+import random
 import struct
 from pathlib import Path
 from typing import Annotated, Any, Literal, get_args, get_origin
@@ -25,6 +26,7 @@ from hypothesis import strategies as st
 from comms.frames import FRAME_TYPES, Beacon, Frame, Integer, Quantity
 from comms.security.envelope import Certificate, Envelope, Permission
 from logs import records as rec
+from logs.copy_block import CopyBlock
 from logs.packing import (
     PACKED,
     TRUTH_COLUMNS,
@@ -231,6 +233,70 @@ def test_ground_truth_unpacks_bit_for_bit(records: list[Record]) -> None:
 @given(run_steps())
 def test_every_topic_unpacks_bit_for_bit(records: list[Record]) -> None:
     round_trip(records)
+
+
+def block_of(record: Any, shuffle: random.Random | None = None) -> CopyBlock:
+    """A record of copies (with a distance per copy, and a send time per delivered one)
+    as a block, its name table in the order the names first come, or shuffled."""
+    delivered = isinstance(record, rec.Delivered)
+    names = list(dict.fromkeys([*record.frame_type, *record.sender, *record.receiver,
+                                *([] if delivered else record.reason)]))
+    if shuffle is not None:
+        shuffle.shuffle(names)
+    code = {name: i for i, name in enumerate(names)}
+
+    def codes(values: list[str]) -> bytes:
+        return np.array([code[v] for v in values], dtype=np.int32).tobytes()
+
+    return CopyBlock(
+        delivered=delivered, names=names, frame_type=codes(record.frame_type),
+        sender=codes(record.sender), seq=np.array(record.seq, dtype=np.int64).tobytes(),
+        receiver=codes(record.receiver),
+        value=(np.array(record.latency_ns, dtype=np.int64).tobytes() if delivered
+               else codes(record.reason)),
+        sent_ns=np.array(record.sent_ns, dtype=np.int64).tobytes() if delivered else b"",
+        distance_m=np.array(record.distance_m, dtype=np.float64).tobytes())
+
+
+def blockable(topic: str, record: Any) -> bool:
+    if topic not in ("/v2x/delivered", "/v2x/dropped") or not of_a_runs_form(topic, record):
+        return False
+    n = len(record.sender)
+    return len(record.distance_m) == n and (topic == "/v2x/dropped"
+                                            or len(record.sent_ns) == n)
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(run_steps(), st.randoms(use_true_random=False))
+def test_copies_packed_from_a_block_are_the_message_their_record_packs_to(
+        records: list[Record], shuffle: random.Random) -> None:
+    """The recorder hands a step's copies to the writer as a block (logs.copy_block): packed
+    from its arrays, whatever the order of its names, it is the very message its record
+    packs to, step after step (the packing's state moves on the same); and it gives back
+    that record."""
+    by_record, by_block = Packing(strict=True), Packing(strict=True)
+    for topic, record, t_ns in records:
+        expected = by_record.pack(topic, record, t_ns)
+        if blockable(topic, record):
+            block = msgspec.msgpack.decode(ENCODE.encode(block_of(record, shuffle)),
+                                           type=CopyBlock)  # as the pipe carries it
+            assert same_bits(block.record(), record)
+            assert by_block.pack_block(topic, block, t_ns) == expected, (topic, t_ns)
+        else:
+            assert by_block.pack(topic, record, t_ns) == expected
+    assert by_block.as_it_is == by_record.as_it_is
+
+
+def test_a_block_that_cannot_be_packed_is_written_as_its_record() -> None:
+    """A block of drops sent on /v2x/delivered (not of the form packing counts on) is
+    counted and written as its record, which reads back."""
+    record = rec.Dropped(frame_type=["Beacon"], sender=["v0001"], seq=[3], receiver=["itc"],
+                         reason=["loss"], distance_m=[12.5])
+    packer = Packing()
+    data = packer.pack_block("/v2x/delivered", block_of(record), STEP_NS)
+    assert packer.as_it_is["/v2x/delivered"].records == 1
+    assert msgspec.msgpack.decode(msgspec.msgpack.decode(data)["plain"]) == msgspec.to_builtins(
+        record)
 
 
 @settings(max_examples=200, deadline=None)
