@@ -18,7 +18,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
-from scipy import stats
 
 from comms.fault_profile import (
     AnyFault,
@@ -233,10 +232,13 @@ def latency_ms(fault: Latency, u: F64, u2: F64) -> F64:
     if d == "normal":
         if fault.sd_ms == 0:
             return np.full(len(u), fault.mean_ms)
+        from scipy import stats  # here: scipy.stats takes seconds to import, runs without
+        # latency faults (and the log's writer, which imports the medium) need not pay it.
         # Cut at 0: the normal conditioned on being >= 0, by its inverse CDF.
         lower = stats.norm.cdf(-fault.mean_ms / fault.sd_ms)
         return fault.mean_ms + fault.sd_ms * stats.norm.ppf(lower + u * (1.0 - lower))
     if d == "gamma":
+        from scipy import stats
         return np.asarray(stats.gamma.ppf(u, fault.shape, scale=fault.scale_ms), dtype=float)
     return fault.scale_ms * ((1.0 - u) ** (-1.0 / fault.shape) - 1.0)  # pareto (Lomax)
 

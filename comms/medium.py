@@ -62,7 +62,8 @@ class _Listener:
 
 @dataclass(frozen=True)
 class Copies:
-    """Copies of frames, one row each: `frames[frame_i[n]]` to `receiver[n]`.
+    """Copies of frames, one row each: `frames[frame_i[n]]` to `receiver[n]`, which is
+    `receivers[receiver_i[n]]` (the receivers as indices into a table, not one string each).
 
     `value[n]` is the arrival time (ns) of a delivered copy, or the reason code (an
     index into the medium's reasons) of a dropped one. `send_t_ns[i]` is frame i's true
@@ -72,13 +73,18 @@ class Copies:
 
     frames: list[Frame]
     frame_i: IntArray
-    receiver: npt.NDArray[np.object_]  # agent ids
+    receivers: npt.NDArray[np.object_]  # agent ids
+    receiver_i: npt.NDArray[np.intp]
     value: IntArray
     send_t_ns: IntArray
     distance_m: FloatArray
 
     def __len__(self) -> int:
         return len(self.frame_i)
+
+    @property
+    def receiver(self) -> npt.NDArray[np.object_]:
+        return self.receivers[self.receiver_i]
 
     def rows(self) -> list[tuple[Frame, str, int]]:
         frames = self.frames
@@ -285,7 +291,7 @@ class Medium:
         ok = reason == DELIVERED
         if not ok.all():
             lost = ~ok
-            log.dropped_chunks.append(Copies(frames, frame_i[lost], ids[listener_i[lost]],
+            log.dropped_chunks.append(Copies(frames, frame_i[lost], ids, listener_i[lost],
                                              reason[lost].astype(np.int64), send_t,
                                              distance[lost]))
         if not ok.any():
@@ -384,18 +390,18 @@ class Medium:
         host_of_name = np.array([hosts.index(lst.host) if (lst := self._listeners.get(n))
                                  else -1 for n in names], dtype=np.int64)
         host_of = host_of_name[pos]
-        rx_names = np.array(names, dtype=object)[pos]
+        rx_names = np.array(names, dtype=object)
         left = host_of < 0
         if left.any():
-            log.dropped_chunks.append(Copies(frames, frame_i[left], rx_names[left],
+            log.dropped_chunks.append(Copies(frames, frame_i[left], rx_names, pos[left],
                                              np.full(int(left.sum()), _LEFT, dtype=np.int64),
                                              send_t, distance[left]))
         damaged = ~left & (damage != 0)
         if damaged.any():
-            log.dropped_chunks.append(Copies(frames, frame_i[damaged], rx_names[damaged],
+            log.dropped_chunks.append(Copies(frames, frame_i[damaged], rx_names, pos[damaged],
                                              damage[damaged], send_t, distance[damaged]))
         whole = ~left & (damage == 0)
-        log.delivered_chunks.append(Copies(frames, frame_i[whole], rx_names[whole],
+        log.delivered_chunks.append(Copies(frames, frame_i[whole], rx_names, pos[whole],
                                            arrival[whole], send_t, distance[whole]))
         # Each host's receivers in name order; a copy's receiver as its index there.
         by_name = np.argsort(name_rank)

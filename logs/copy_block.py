@@ -17,14 +17,17 @@ messages (or records) as before.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import msgspec
 import numpy as np
 import numpy.typing as npt
 
 from comms.frames import frame_type_name
-from comms.medium import Copies
 from logs import records as r
+
+if TYPE_CHECKING:  # not at run time: the log's writer process need not import the medium
+    from comms.medium import Copies
 
 I64 = npt.NDArray[np.int64]
 I32 = npt.NDArray[np.int32]
@@ -105,18 +108,18 @@ def copy_block(chunks: list[Copies], delivered: bool,
         ft = np.fromiter((code(frame_type_name(f)) for f in frames), np.int32, len(frames))
         tx = np.fromiter((code(f.sender_id) for f in frames), np.int32, len(frames))
         seq = np.fromiter((f.seq for f in frames), np.int64, len(frames))
-        receivers = c.receiver.tolist()
-        for name in dict.fromkeys(receivers):  # each name once, in order
-            code(name)
-        rx = np.fromiter(map(names.__getitem__, receivers), np.int32, len(receivers))
+        table = np.zeros(len(c.receivers), dtype=np.int32)  # the chunk's receivers' codes
+        used = np.unique(c.receiver_i)
+        table[used] = [code(name) for name in c.receivers[used].tolist()]
+        rx = table[c.receiver_i]
         sent = c.send_t_ns[at]
         if delivered:
             value: npt.NDArray[np.generic] = (c.value - sent).astype(np.int64)
         else:
-            used = np.unique(c.value).tolist()
-            table = np.zeros(max(used) + 1, dtype=np.int32)
-            table[used] = [code(reasons[u]) for u in used]
-            value = table[c.value]
+            why = np.unique(c.value).tolist()
+            reason_codes = np.zeros(max(why) + 1, dtype=np.int32)
+            reason_codes[why] = [code(reasons[u]) for u in why]
+            value = reason_codes[c.value]
         columns: tuple[npt.NDArray[np.generic], ...] = (
             ft[at], tx[at], seq[at], rx, value, sent, np.round(c.distance_m, DISTANCE_DECIMALS))
         for part, column in zip(parts, columns, strict=True):
