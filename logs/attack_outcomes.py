@@ -44,6 +44,11 @@ class AttackOutcomes:
         self._delivered: Counter[str] = Counter()
         self._refused: Counter[str] = Counter()
 
+    @property
+    def reads_copies(self) -> bool:
+        """Whether a record of copies delivered could count here (a lie was sent)."""
+        return bool(self._lie)
+
     def __call__(self, topic: str, record: msgspec.Struct, t_ns: int) -> None:
         handler = getattr(self, "_on_" + type(record).__name__, None)
         if handler is not None:

@@ -27,6 +27,7 @@ import numpy.typing as npt
 
 from comms.units import NS_PER_MS, NS_PER_S
 from logs import records as r
+from logs.copy_block import CopyBlock
 
 BIN_M = 50.0  # distance bins of the PDR
 LAST_BIN_M = 1000.0  # farther copies fall into the last bin
@@ -79,7 +80,7 @@ class _Bucket:
         return stats
 
 
-def _distance_bins(distance_m: list[float]) -> npt.NDArray[np.int64]:
+def _distance_bins(distance_m: list[float] | npt.NDArray[np.float64]) -> npt.NDArray[np.int64]:
     return np.minimum((np.asarray(distance_m) // BIN_M).astype(np.int64), _N_DIST - 1)
 
 
@@ -140,14 +141,52 @@ class Link:
         self.counts = {}
         if not rec.frame_type:
             return
-        latency_ns = np.asarray(rec.latency_ns, dtype=np.int64)
+        dist = _distance_bins(rec.distance_m) if rec.distance_m else None
+        self._add_delivered(_by_type(rec.frame_type),
+                            np.asarray(rec.latency_ns, dtype=np.int64), dist, t_ns)
+        if rec.sent_ns and ITC_ID in rec.receiver:
+            self._has_sent = True
+            # The beacons that reached the ITC: the newest sent of each vehicle.
+            to_itc = np.flatnonzero((np.asarray(rec.receiver, dtype=object) == ITC_ID)
+                                    & (np.asarray(rec.frame_type, dtype=object) == "Beacon"))
+            self._heard_at_itc(to_itc, rec.sender, rec.sent_ns)
+        elif rec.sent_ns:
+            self._has_sent = True
+
+    def delivered_block(self, block: CopyBlock, t_ns: int) -> None:
+        """A step's delivered copies as a block (logs.copy_block), from its columns: the
+        same as `_delivered` of its record."""
+        assert block.delivered
+        self.counts = {}
+        c = block.columns()
+        if not len(c.sender):
+            return
+        names = block.names
+        kinds = np.unique(c.frame_type).tolist()
+        if len(kinds) == 1:
+            by_type: list[tuple[str, npt.NDArray[np.bool_] | None]] = [(names[kinds[0]], None)]
+        else:
+            by_type = [(names[k], c.frame_type == k)
+                       for k in sorted(kinds, key=names.__getitem__)]
+        self._add_delivered(by_type, c.value.astype(np.int64), _distance_bins(c.distance_m),
+                            t_ns)
+        self._has_sent = True
+        code = {name: i for i, name in enumerate(names)}
+        itc, beacon = code.get(ITC_ID), code.get("Beacon")
+        if itc is not None and beacon is not None:
+            to_itc = np.flatnonzero((c.receiver == itc) & (c.frame_type == beacon))
+            senders = np.array(names, dtype=object)[c.sender[to_itc]].tolist()
+            self._heard_at_itc(np.arange(len(to_itc)), senders, c.sent_ns[to_itc].tolist())
+
+    def _add_delivered(self, by_type: list[tuple[str, npt.NDArray[np.bool_] | None]],
+                       latency_ns: npt.NDArray[np.int64],
+                       dist: npt.NDArray[np.int64] | None, t_ns: int) -> None:
         self.latency_ns = int(latency_ns.sum())
         latency_ms = latency_ns.astype(np.float64) / NS_PER_MS
         bins = (latency_ms / _HIST_MS).astype(np.int64)
-        dist = _distance_bins(rec.distance_m) if rec.distance_m else None
         self._has_distance |= dist is not None
         targets = self._targets(t_ns)
-        for frame_type, rows in _by_type(rec.frame_type):
+        for frame_type, rows in by_type:
             every = slice(None) if rows is None else rows
             n = len(latency_ms) if rows is None else int(rows.sum())
             self.counts[frame_type] = n
@@ -161,18 +200,15 @@ class Link:
                 stats.latency_sum_ms += latency_sum
                 if near is not None:
                     stats.dist_delivered += near
-        if rec.sent_ns and ITC_ID in rec.receiver:
-            self._has_sent = True
-            # The beacons that reached the ITC: the newest sent of each vehicle.
-            to_itc = np.flatnonzero((np.asarray(rec.receiver, dtype=object) == ITC_ID)
-                                    & (np.asarray(rec.frame_type, dtype=object) == "Beacon"))
-            heard, senders, sent_ns = self._heard_sent_ns, rec.sender, rec.sent_ns
-            for i in to_itc.tolist():
-                sender, sent = senders[i], sent_ns[i]
-                if sent > heard.get(sender, -1):
-                    heard[sender] = sent
-        elif rec.sent_ns:
-            self._has_sent = True
+
+    def _heard_at_itc(self, rows: npt.NDArray[np.intp], senders: list[str],
+                      sent_ns: list[int]) -> None:
+        """The newest beacon sent of each vehicle that reached the ITC (copies `rows`)."""
+        heard = self._heard_sent_ns
+        for i in rows.tolist():
+            sender, sent = senders[i], sent_ns[i]
+            if sent > heard.get(sender, -1):
+                heard[sender] = sent
 
     def _dropped(self, rec: r.Dropped, t_ns: int) -> None:
         self.counts = {}

@@ -64,12 +64,14 @@ from comms.security.policy import ACCEPTED, REJECTIONS
 from comms.units import NS_PER_S, s_to_ns
 from logs import records as r
 from logs.attack_outcomes import AttackOutcomes
+from logs.copy_block import CopyBlock
 from logs.detection import Detection
 from logs.link import Link
 from logs.safety import Safety
 
 HALT_SPEED_MPS = 0.1  # SUMO's waiting-time threshold
 QUEUE_SAMPLE_NS = NS_PER_S  # the queue is sampled once per simulated second
+_RESERVATION = "Reservation"  # the frames whose copies the safety checks read one by one
 BACKLOG_WINDOW_S = 10.0  # the backlog's growth compares its means over this long
 
 SUMMARY_KEYS = (
@@ -292,10 +294,29 @@ class Metrics:
 
     # The copies by frame type (and drop reason), and their latencies, the link measures
     # counted when they were fed the same record, just before.
+    def take_block(self, topic: str, block: CopyBlock, t_ns: int) -> None:
+        """A step's copies as a block (logs.copy_block), as the recorder hands them: the
+        same as the block's record, the delivered ones counted from its columns; the
+        record is made only for what reads copies one by one (the reservations held, the
+        attackers' outcomes) and only when there is something of theirs to read."""
+        if not block.delivered:
+            self(topic, block.record(), t_ns)
+            return
+        self._t_ns = max(self._t_ns, t_ns)
+        self.link.delivered_block(block, t_ns)
+        if _RESERVATION in block.names or self.outcomes.reads_copies:
+            record = block.record()
+            self.safety(topic, record, t_ns)
+            self.outcomes(topic, record, t_ns)
+        self._count_delivered(len(block), True, t_ns)
+
     def _on_Delivered(self, rec: r.Delivered, t_ns: int) -> None:
+        self._count_delivered(len(rec.sender), bool(rec.frame_type), t_ns)
+
+    def _count_delivered(self, n: int, typed: bool, t_ns: int) -> None:
         for bucket in self._targets(t_ns):
-            bucket.frames_delivered += len(rec.sender)
-        if not rec.frame_type:
+            bucket.frames_delivered += n
+        if not typed:
             return
         self._latency_sum_ns += self.link.latency_ns
         for frame_type, n in self.link.counts.items():

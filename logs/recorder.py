@@ -172,8 +172,9 @@ class Recorder:
 
     def write_copies(self, topic: str, block: CopyBlock, t_ns: int) -> None:
         """Record a step's copies (/v2x/delivered or /v2x/dropped) given as a block
-        (logs.copy_block): packed from its arrays where the topic is packed; the sinks get
-        its record, and a log written unpacked too."""
+        (logs.copy_block): packed from its arrays where the topic is packed; a sink with a
+        `take_block` method gets the block, the others its record, and a log written
+        unpacked too."""
         if not self.packs(topic):
             self.write(topic, block.record(), t_ns)
             return
@@ -182,10 +183,15 @@ class Recorder:
         else:
             assert self._log is not None
             self._log.block(topic, block, t_ns)
-        if self._sinks:
-            record = block.record()
-            for sink in self._sinks:
-                sink(topic, record, t_ns)
+        record = None
+        for sink in self._sinks:
+            take = getattr(sink, "take_block", None)
+            if take is not None:  # a sink that reads the block's columns (logs.metrics)
+                take(topic, block, t_ns)
+                continue
+            if record is None:
+                record = block.record()
+            sink(topic, record, t_ns)
 
     def write_summary(self, summary: dict, t_ns: int) -> None:
         data = json.dumps(summary).encode()

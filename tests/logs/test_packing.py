@@ -43,6 +43,7 @@ from logs.reader import LogError, RunLog, iter_records, read_log
 from logs.recorder import Recorder
 from logs.replay import metrics_from_log
 from tests.logs import hand_made_run
+from tests.logs.blocks import block_of
 
 STEP_NS = 100_000_000
 IDS = [f"v{i:04d}" for i in range(12)]
@@ -233,29 +234,6 @@ def test_ground_truth_unpacks_bit_for_bit(records: list[Record]) -> None:
 @given(run_steps())
 def test_every_topic_unpacks_bit_for_bit(records: list[Record]) -> None:
     round_trip(records)
-
-
-def block_of(record: Any, shuffle: random.Random | None = None) -> CopyBlock:
-    """A record of copies (with a distance per copy, and a send time per delivered one)
-    as a block, its name table in the order the names first come, or shuffled."""
-    delivered = isinstance(record, rec.Delivered)
-    names = list(dict.fromkeys([*record.frame_type, *record.sender, *record.receiver,
-                                *([] if delivered else record.reason)]))
-    if shuffle is not None:
-        shuffle.shuffle(names)
-    code = {name: i for i, name in enumerate(names)}
-
-    def codes(values: list[str]) -> bytes:
-        return np.array([code[v] for v in values], dtype=np.int32).tobytes()
-
-    return CopyBlock(
-        delivered=delivered, names=names, frame_type=codes(record.frame_type),
-        sender=codes(record.sender), seq=np.array(record.seq, dtype=np.int64).tobytes(),
-        receiver=codes(record.receiver),
-        value=(np.array(record.latency_ns, dtype=np.int64).tobytes() if delivered
-               else codes(record.reason)),
-        sent_ns=np.array(record.sent_ns, dtype=np.int64).tobytes() if delivered else b"",
-        distance_m=np.array(record.distance_m, dtype=np.float64).tobytes())
 
 
 def blockable(topic: str, record: Any) -> bool:
