@@ -4,16 +4,21 @@ what the medium's chunks say; through the pipe's encoding too."""
 from __future__ import annotations
 
 import random
+from pathlib import Path
 from typing import Any
 
 import msgspec
 import numpy as np
+import pytest
 
 from comms.frames import Beacon, Frame
 from comms.medium import REASONS, Copies
 from logs import records as rec
 from logs.copy_block import CopyBlock, copy_block
 from logs.metrics import Metrics
+from logs.packing import PACKED
+from logs.reader import read_log
+from logs.recorder import Recorder
 from tests.logs import hand_made_run
 from tests.logs.blocks import block_of
 
@@ -102,3 +107,34 @@ def test_the_metrics_of_blocks_are_those_of_their_records() -> None:
     summary = plain.summary()
     assert summary["frames_delivered"] == 3
     assert blocks.summary() == summary
+
+
+@pytest.mark.parametrize(("packed", "background"), [(True, True), (True, False), (False, False)])
+def test_a_block_is_logged_and_sunk_as_its_record(tmp_path: Path, packed: bool,
+                                                  background: bool) -> None:
+    """Written by the background writer, in the run's thread, or as JSON: the log reads
+    back the block's record, and a sink without `take_block` gets that record."""
+    loss = REASONS.index("loss")
+    delivered = copy_block(chunks([[STEP_NS + 5] * 5, [3 * STEP_NS + 8]]), delivered=True)
+    dropped = copy_block(chunks([[loss] * 5, [loss]]), delivered=False, reasons=REASONS)
+    assert delivered is not None and dropped is not None
+    sunk: list[tuple[str, msgspec.Struct, int]] = []
+    path = tmp_path / "run.mcap"
+    recorder = Recorder(path, sinks=(lambda *x: sunk.append(x),), packed=packed,
+                        background=background)
+    recorder.metadata("log", {"format": str(rec.LOG_FORMAT if packed else rec.JSON_LOG_FORMAT)})
+    written = hand_made_run.records()
+    for topic, record, t_ns in written:
+        recorder.write(topic, record, t_ns)
+    t = written[-1][2]
+    recorder.write_copies("/v2x/delivered", delivered, t)
+    recorder.write_copies("/v2x/dropped", dropped, t)
+    recorder.finish()
+    expected = [("/v2x/delivered", delivered.record(), t), ("/v2x/dropped", dropped.record(), t)]
+    log, records = read_log(path)
+    assert records == written + expected
+    assert sunk == written + expected
+    if packed:  # the blocks packed, not written as they are
+        assert log.as_it_is["/v2x/delivered"] == log.as_it_is["/v2x/dropped"] == 0
+    else:
+        assert not set(log.as_it_is) & set(PACKED)
