@@ -46,7 +46,6 @@ _LEFT = REASONS.index(RECEIVER_LEFT)
 
 IntArray = npt.NDArray[np.int64]
 FloatArray = npt.NDArray[np.float64]
-_NONE = np.zeros(0, dtype=np.float64)
 
 
 @dataclass
@@ -63,7 +62,8 @@ class _Listener:
 
 @dataclass(frozen=True)
 class Copies:
-    """Copies of frames, one row each: `frames[frame_i[n]]` to `receiver[n]`.
+    """Copies of frames, one row each: `frames[frame_i[n]]` to `receiver[n]`, which is
+    `receivers[receiver_i[n]]` (the receivers as indices into a table, not one string each).
 
     `value[n]` is the arrival time (ns) of a delivered copy, or the reason code (an
     index into the medium's reasons) of a dropped one. `send_t_ns[i]` is frame i's true
@@ -73,7 +73,8 @@ class Copies:
 
     frames: list[Frame]
     frame_i: IntArray
-    receiver: npt.NDArray[np.object_]  # agent ids
+    receivers: npt.NDArray[np.object_]  # agent ids
+    receiver_i: npt.NDArray[np.intp]
     value: IntArray
     send_t_ns: IntArray
     distance_m: FloatArray
@@ -81,47 +82,14 @@ class Copies:
     def __len__(self) -> int:
         return len(self.frame_i)
 
+    @property
+    def receiver(self) -> npt.NDArray[np.object_]:
+        return self.receivers[self.receiver_i]
+
     def rows(self) -> list[tuple[Frame, str, int]]:
         frames = self.frames
         return [(frames[i], rx, v) for i, rx, v in zip(
             self.frame_i.tolist(), self.receiver.tolist(), self.value.tolist(), strict=True)]
-
-
-@dataclass(frozen=True)
-class CopyColumns:
-    """Copies as record columns (for /v2x/delivered and /v2x/dropped)."""
-
-    frame_type: list[str]
-    sender: list[str]
-    seq: list[int]
-    receiver: list[str]
-    send_t_ns: IntArray
-    value: IntArray
-    distance_m: FloatArray
-
-
-def copy_columns(chunks: list[Copies]) -> CopyColumns:
-    """The columns of many chunks of copies, in order, expanded from per-frame values."""
-    types, senders, seqs, send_ts, receivers, values, distances = [], [], [], [], [], [], []
-    for c in chunks:
-        if not len(c):
-            continue
-        types.append(np.array([frame_type_name(f) for f in c.frames], dtype=object)[c.frame_i])
-        senders.append(np.array([f.sender_id for f in c.frames], dtype=object)[c.frame_i])
-        seqs.append(np.fromiter((f.seq for f in c.frames), np.int64, len(c.frames))[c.frame_i])
-        send_ts.append(c.send_t_ns[c.frame_i])
-        receivers.append(c.receiver)
-        values.append(c.value)
-        distances.append(c.distance_m)
-    if not types:
-        empty = np.zeros(0, dtype=np.int64)
-        return CopyColumns([], [], [], [], empty, empty, _NONE)
-    return CopyColumns(
-        frame_type=np.concatenate(types).tolist(), sender=np.concatenate(senders).tolist(),
-        seq=np.concatenate(seqs).tolist(), receiver=np.concatenate(receivers).tolist(),
-        send_t_ns=np.concatenate(send_ts), value=np.concatenate(values),
-        distance_m=np.concatenate(distances),
-    )
 
 
 @dataclass
@@ -323,7 +291,7 @@ class Medium:
         ok = reason == DELIVERED
         if not ok.all():
             lost = ~ok
-            log.dropped_chunks.append(Copies(frames, frame_i[lost], ids[listener_i[lost]],
+            log.dropped_chunks.append(Copies(frames, frame_i[lost], ids, listener_i[lost],
                                              reason[lost].astype(np.int64), send_t,
                                              distance[lost]))
         if not ok.any():
@@ -422,18 +390,18 @@ class Medium:
         host_of_name = np.array([hosts.index(lst.host) if (lst := self._listeners.get(n))
                                  else -1 for n in names], dtype=np.int64)
         host_of = host_of_name[pos]
-        rx_names = np.array(names, dtype=object)[pos]
+        rx_names = np.array(names, dtype=object)
         left = host_of < 0
         if left.any():
-            log.dropped_chunks.append(Copies(frames, frame_i[left], rx_names[left],
+            log.dropped_chunks.append(Copies(frames, frame_i[left], rx_names, pos[left],
                                              np.full(int(left.sum()), _LEFT, dtype=np.int64),
                                              send_t, distance[left]))
         damaged = ~left & (damage != 0)
         if damaged.any():
-            log.dropped_chunks.append(Copies(frames, frame_i[damaged], rx_names[damaged],
+            log.dropped_chunks.append(Copies(frames, frame_i[damaged], rx_names, pos[damaged],
                                              damage[damaged], send_t, distance[damaged]))
         whole = ~left & (damage == 0)
-        log.delivered_chunks.append(Copies(frames, frame_i[whole], rx_names[whole],
+        log.delivered_chunks.append(Copies(frames, frame_i[whole], rx_names, pos[whole],
                                            arrival[whole], send_t, distance[whole]))
         # Each host's receivers in name order; a copy's receiver as its index there.
         by_name = np.argsort(name_rank)
