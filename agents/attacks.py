@@ -26,7 +26,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Callable
-from typing import Annotated, Any, TypeVar, Union
+from typing import TYPE_CHECKING, Annotated, Any, TypeVar, Union
 
 import msgspec
 import numpy as np
@@ -39,6 +39,9 @@ from comms.quantities import NonNegative, Positive, PositiveInt, Probability
 from comms.targets import in_share, selects
 from comms.units import s_to_ns
 from comms.wire import AgentLog, Spawn
+
+if TYPE_CHECKING:
+    from comms.security.authority import Revocation
 
 F = TypeVar("F", bound=Frame)
 GHOST_SEP = "~"  # a ghost of a Sybil attacker is "<its id>~<j>"
@@ -238,7 +241,11 @@ class FakeEv(_Attack, frozen=True, kw_only=True, tag="fake_ev"):
 class StolenEv(FakeEv, frozen=True, kw_only=True, tag="stolen_ev"):
     """fake_ev with a stolen credential: it holds a copy of an EV's pseudonym certificate
     and key (its host provisions it as an EV), so in a secured run its EV frames verify
-    and carry the EV role's permission."""
+    and carry the EV role's permission. reported_s: when the theft is reported to the
+    authority, which revokes the credentials this attack stole (receivers know it
+    `security.crl_delay_s` later: comms.security.authority.Revocation); None: never."""
+
+    reported_s: NonNegative | None = None
 
 
 class EvReplay(_Attack, frozen=True, kw_only=True, tag="ev_replay"):
@@ -293,6 +300,22 @@ def ghosts_of(attacks: tuple[AnyAttack, ...], key: int, spawn: Spawn) -> tuple[s
     for i in attacks_of(attacks, key, spawn.vehicle_id, spawn.station_type):
         out += [ghost_id(spawn.vehicle_id, j) for j in range(1, attacks[i].ghost_count + 1)]
     return tuple(dict.fromkeys(out))
+
+
+def revocations(attacks: tuple[AnyAttack, ...], key: int, crl_delay_s: float,
+                ) -> tuple[Revocation, ...]:
+    """The authority's revocation list: the credentials of each stolen_ev attack whose
+    theft is reported, known to every receiver crl_delay_s after the report."""
+    from comms.security.authority import Revocation  # a secured run's only
+
+    out = []
+    for i, a in enumerate(attacks):
+        if isinstance(a, StolenEv) and a.reported_s is not None:
+            t0_ns, t1_ns = _window_ns(a)
+            out.append(Revocation(agents=a.agents, share=a.share, salt=key + i, t0_ns=t0_ns,
+                                  t1_ns=-1 if math.isinf(t1_ns) else int(t1_ns),
+                                  known_from_ns=s_to_ns(a.reported_s + crl_delay_s)))
+    return tuple(out)
 
 
 def ghost_id(vehicle_id: str, j: int) -> str:
@@ -368,6 +391,15 @@ class Attacker:
     @property
     def reacts(self) -> tuple[str, ...]:
         return tuple(getattr(self.inner, "reacts", ()))
+
+    @property
+    def attach_beacon_table(self) -> Callable[[Any], None] | None:
+        """The agent inside's (vtl-pic's cars read the cars' beacons from their host's
+        table: agents.ldm); None for an attacker that overhears beacons itself, which
+        needs them handed over one by one."""
+        if isinstance(self.attack, _LISTENS_BEACONS):
+            return None
+        return getattr(self.inner, "attach_beacon_table", None)
 
     @property
     def credential_station(self) -> str | None:

@@ -18,11 +18,19 @@ import hashlib
 from collections.abc import Iterable
 
 import msgspec
+import numpy as np
 
 from comms.frames import FRAME_TYPES
 from comms.security.crypto import Crypto, b64, make_crypto, unb64
 from comms.security.envelope import Certificate, Permission
-from comms.security.policy import PSID_OF, Mode, SecurityConfig, station_permissions
+from comms.security.policy import (
+    PSID_EMERGENCY,
+    PSID_OF,
+    Mode,
+    SecurityConfig,
+    station_permissions,
+)
+from comms.targets import in_share, selects
 from comms.units import s_to_ns
 
 ROOT_CA = "root-ca"
@@ -39,6 +47,32 @@ class Credential(msgspec.Struct, frozen=True, kw_only=True):
     secret: str
 
 
+class Revocation(msgspec.Struct, frozen=True, kw_only=True):
+    """An entry of the authority's certificate revocation list: the EV credentials an
+    attack stole, revoked at every receiver from `known_from_ns` (the theft's report plus
+    `security.crl_delay_s`). The list names them as SCMS's names a device's pseudonyms
+    (by linkage values, not one by one): here, the EV pseudonym certificates issued in
+    [t0_ns, t1_ns) to the ids the attack took (`agents` with station type car, a keyed
+    `share` of them with `salt`: comms.targets, as agents.attacks chooses them)."""
+
+    agents: tuple[str, ...]
+    share: float
+    salt: int
+    t0_ns: int
+    t1_ns: int  # -1: to the end of the run
+    known_from_ns: int
+
+    def covers(self, cert: Certificate) -> bool:
+        """Whether this certificate is one the entry revokes."""
+        if not any(p.psid == PSID_EMERGENCY for p in cert.permissions):
+            return False  # what was stolen is an EV's credential
+        if cert.valid_from_ns < self.t0_ns or 0 <= self.t1_ns <= cert.valid_from_ns:
+            return False
+        ids = np.array([cert.subject], dtype=object)
+        return bool(selects(self.agents, ids, np.array(["car"], dtype=object))[0]
+                    and in_share(ids, self.share, self.salt)[0])
+
+
 class HostSecurity(msgspec.Struct, frozen=True, kw_only=True):
     """What a host of a secured run holds (HostSpec.security): the trust anchors (root
     and pseudonym CA), its road-side units' credentials by agent id, and for a vehicle
@@ -52,6 +86,7 @@ class HostSecurity(msgspec.Struct, frozen=True, kw_only=True):
     provisioning: Credential | None = None
     roles: dict[str, tuple[Permission, ...]] = {}
     modelled_key: str = ""  # modelled mode: the run's secret its stand-in is keyed with
+    revoked: tuple[Revocation, ...] = ()  # the authority's revocation list (every host's)
 
 
 def hashed_id8(cert: Certificate) -> str:
@@ -127,9 +162,9 @@ class Authority:
                      station_permissions("rsu"))
 
     def host(self, road_side_units: tuple[str, ...] = (), vehicles: bool = False,
-             ) -> HostSecurity:
+             revoked: tuple[Revocation, ...] = ()) -> HostSecurity:
         """What a host gets: the credentials of its road-side units; with `vehicles`, the
-        pseudonym CA's, to provision the vehicles it hosts."""
+        pseudonym CA's, to provision the vehicles it hosts; the revocation list."""
         return HostSecurity(
             mode=self.mode, trust=self.trust,
             time_tolerance_ns=s_to_ns(self.config.time_tolerance_s),
@@ -137,7 +172,8 @@ class Authority:
             credentials={a: self.road_side_unit(a) for a in road_side_units},
             provisioning=self.pseudonym_ca if vehicles else None,
             roles=self.roles if vehicles else {},
-            modelled_key=b64(self._modelled_key) if self.mode == "modelled" else "")
+            modelled_key=b64(self._modelled_key) if self.mode == "modelled" else "",
+            revoked=revoked)
 
 
 def provision(crypto: Crypto, pseudonym_ca: Credential, vehicle_id: str,

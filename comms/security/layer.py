@@ -4,11 +4,16 @@ handed, so that an agent only ever gets accepted frames.
 
 Screening a copy checks, in this order: an envelope at all (`unsigned`); its signer's
 certificate issued under the run's trust anchors and within what its issuer may grant
-(`unknown_certificate`); valid at the receiver's time (`expired`); the application id of
+(`unknown_certificate`); not on the authority's revocation list as the receiver knows it
+at its time (`revoked`); valid at the receiver's time (`expired`); the application id of
 the frame's type, and the certificate's permissions (SSP) for it: the station type the
 frame claims and the frame's type (`no_permission`); the frame's sender the certificate's
 subject (`wrong_sender`); generated within `time_tolerance` of the receiver's clock
 (`stale`); the signature (`bad_signature`); not taken by this receiver before (`replay`).
+A beacon that claims a role its certificate does not permit, under a certificate that
+permits a plain car's beacon, passes every other check and is handed over as a car's,
+its claim refused and counted (`role_refused`): the receiver knows the vehicle is there,
+and nothing of a role it has no right to.
 
 What it costs: a certificate is checked once per host (cached by its content), a frame's
 signature once per host however many of its agents receive it and in whichever tick
@@ -19,13 +24,14 @@ checks before it, for receivers that run in the tick.
 from __future__ import annotations
 
 import base64
+import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
 import msgspec
 from msgspec import UNSET
 
-from comms.frames import AnyFrame, Frame
+from comms.frames import AnyFrame, Beacon, Frame
 from comms.security import policy as p
 from comms.security.authority import (
     CA_UNTIL_NS,
@@ -42,6 +48,7 @@ from comms.wire import Delivery, decode_frame
 _encoder = msgspec.json.Encoder()
 _PURGE_EVERY_NS = 1_000_000_000
 _CACHE_LIMIT = 200_000  # entries of the certificate and frame caches, then they start anew
+_HANDED_OVER = (p.ACCEPTED, p.ROLE_REFUSED)  # a refused role claim's beacon, as a car's
 
 
 def _decoded(damaged: str) -> AnyFrame | None:
@@ -70,6 +77,7 @@ class _Cert:
     valid_until_ns: int = -1
     key: object = None
     digest: str = ""
+    revoked_from_ns: float = math.inf  # receivers know it revoked from then on
 
 
 @dataclass
@@ -81,6 +89,7 @@ class _Frame:
     verdict: str | None
     cert: _Cert | None
     signature_ok: bool | None = None
+    demoted: Frame | None = None  # a beacon whose role claim is refused: it as a car's
 
 
 @dataclass(frozen=True)
@@ -202,22 +211,27 @@ class SecurityLayer:
                 continue
             if len(self._frames) > _CACHE_LIMIT:
                 self._frames.clear()
-            accepted = [i for i in to if self._take(
-                frame, receivers[i], delivery.arrival_t_ns + offsets_ns.get(receivers[i], 0))]
-            if len(accepted) == len(delivery.to):
+            verdicts = [self._take(frame, receivers[i],
+                                   delivery.arrival_t_ns + offsets_ns.get(receivers[i], 0))
+                        for i in to]
+            accepted = [i for i, v in zip(to, verdicts, strict=True) if v in _HANDED_OVER]
+            if p.ROLE_REFUSED in verdicts:  # handed over as a car's beacon
+                demoted = self._frames[frame.security.signature].demoted  # type: ignore[union-attr]
+                out.append(Delivery(arrival_t_ns=delivery.arrival_t_ns, to=tuple(accepted),
+                                    frame=demoted))  # type: ignore[arg-type]
+            elif len(accepted) == len(delivery.to):
                 out.append(delivery)
             elif accepted:
                 out.append(msgspec.structs.replace(delivery, to=tuple(accepted)))
         return out
 
-    def _take(self, frame: Frame, receiver: str, clock_ns: int) -> bool:
+    def _take(self, frame: Frame, receiver: str, clock_ns: int) -> str:
         verdict = self._verdict(frame, receiver, clock_ns)
         self._verdicts[verdict] = self._verdicts.get(verdict, 0) + 1
-        if verdict == p.ACCEPTED:
-            return True
-        self._rejected.append(RejectedCopy(type(frame).__name__, frame.sender_id, frame.seq,
-                                           receiver, verdict))
-        return False
+        if verdict != p.ACCEPTED:  # a refused role claim too: what it claimed is refused
+            self._rejected.append(RejectedCopy(type(frame).__name__, frame.sender_id,
+                                               frame.seq, receiver, verdict))
+        return verdict
 
     def _verdict(self, frame: Frame, receiver: str, clock_ns: int) -> str:
         envelope = frame.security
@@ -232,6 +246,8 @@ class SecurityLayer:
             return known.verdict
         cert = known.cert
         assert cert is not None
+        if clock_ns >= cert.revoked_from_ns:
+            return p.REVOKED
         if not cert.valid_from_ns <= clock_ns <= cert.valid_until_ns:
             return p.EXPIRED
         if abs(clock_ns - frame.send_t_ns) > self.tolerance_ns:
@@ -248,7 +264,7 @@ class SecurityLayer:
             return p.REPLAY
         seen[envelope.signature] = frame.send_t_ns
         self._clock[receiver] = clock_ns
-        return p.ACCEPTED
+        return p.ACCEPTED if known.demoted is None else p.ROLE_REFUSED
 
     def _static(self, frame: Frame, envelope: Envelope) -> _Frame:
         """What can be said of a frame before a receiver's clock counts: its certificate
@@ -258,12 +274,17 @@ class SecurityLayer:
             return _Frame(frame, cert.verdict, cert)
         frame_type = type(frame).__name__
         psid = p.PSID_OF[frame_type]
-        if envelope.psid != psid or not p.permits(cert.cert.permissions, psid,
-                                                  frame.station_type, frame_type):
+        perms = cert.cert.permissions
+        demoted = None
+        if envelope.psid != psid:
             return _Frame(frame, p.NO_PERMISSION, cert)
+        if not p.permits(perms, psid, frame.station_type, frame_type):
+            if type(frame) is not Beacon or not p.permits(perms, psid, p.PLAIN_ROLE, frame_type):
+                return _Frame(frame, p.NO_PERMISSION, cert)
+            demoted = msgspec.structs.replace(frame, station_type=p.PLAIN_ROLE)
         if cert.cert.subject != frame.sender_id:
             return _Frame(frame, p.WRONG_SENDER, cert)
-        return _Frame(frame, None, cert)
+        return _Frame(frame, None, cert, demoted=demoted)
 
     def _check(self, cert: Certificate) -> _Cert:
         """A certificate checked against its issuer (cached: once per host)."""
@@ -282,7 +303,9 @@ class SecurityLayer:
             known = _Cert(cert, None if ok else p.UNKNOWN_CERTIFICATE,
                           max(cert.valid_from_ns, issuer.valid_from_ns),
                           min(cert.valid_until_ns, issuer.valid_until_ns, CA_UNTIL_NS),
-                          key, hashed_id8(cert))
+                          key, hashed_id8(cert),
+                          min((r.known_from_ns for r in self.spec.revoked if r.covers(cert)),
+                              default=math.inf))
         if len(self._certs) > _CACHE_LIMIT:
             self._certs.clear()
         self._certs[cert.signature] = known

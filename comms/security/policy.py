@@ -34,14 +34,21 @@ PSID_OF: dict[str, int] = {
 ACCEPTED = "accepted"
 UNSIGNED = "unsigned"  # no envelope
 UNKNOWN_CERTIFICATE = "unknown_certificate"  # not issued by the run's authority
+REVOKED = "revoked"  # on the authority's revocation list, as its receiver knows it
 EXPIRED = "expired"  # its certificate is not valid at the receiver's time
 NO_PERMISSION = "no_permission"  # its certificate does not permit what the frame claims
+# A beacon claiming a role its certificate does not permit, from a certificate that
+# permits a plain car's beacon: the claim is refused (flagged, as SAE J3287's checks flag
+# a BSM claiming a role its SSP does not allow) and the beacon handed over as a car's.
+ROLE_REFUSED = "role_refused"
+PLAIN_ROLE = "car"  # the role a refused claim falls back to (never a more privileged one)
 WRONG_SENDER = "wrong_sender"  # a frame of another sender than its certificate names
 STALE = "stale"  # generated too long before (or after) the receiver's time
 BAD_SIGNATURE = "bad_signature"
 REPLAY = "replay"  # its receiver took this very frame already
-VERDICTS: tuple[str, ...] = (ACCEPTED, UNSIGNED, UNKNOWN_CERTIFICATE, EXPIRED, NO_PERMISSION,
-                             WRONG_SENDER, STALE, BAD_SIGNATURE, REPLAY)
+VERDICTS: tuple[str, ...] = (ACCEPTED, UNSIGNED, UNKNOWN_CERTIFICATE, REVOKED, EXPIRED,
+                             NO_PERMISSION, ROLE_REFUSED, WRONG_SENDER, STALE, BAD_SIGNATURE,
+                             REPLAY)
 REJECTIONS: tuple[str, ...] = VERDICTS[1:]
 
 
@@ -60,6 +67,9 @@ class SecurityConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_f
     # core of this project's machines: ~21 k signatures/s, ~7.3 k checks/s).
     sign_cost_us: NonNegative = 48.0
     verify_cost_us: NonNegative = 137.0
+    # How long after a credential is reported stolen (a `stolen_ev` attack's
+    # `reported_s`) its revocation reaches every receiver (the authority's CRL), s.
+    crl_delay_s: NonNegative = 0.0
 
 
 def station_permissions(station: str, virtual_light: bool = False) -> tuple[Permission, ...]:

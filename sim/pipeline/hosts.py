@@ -27,7 +27,7 @@ from typing import Literal
 
 import msgspec
 
-from agents.attacks import AnyAttack, with_attackers
+from agents.attacks import AnyAttack, attack_key, revocations, with_attackers
 from agents.host import AgentHost
 from agents.vehicle import VehicleAgentConfig
 from comms import bus_auth
@@ -72,16 +72,20 @@ class HostSpec(msgspec.Struct, frozen=True, kw_only=True):
     attack_key: int = 0
 
 
-def secured(specs: list[HostSpec], config: SecurityConfig, seed: int) -> list[HostSpec]:
+def secured(specs: list[HostSpec], config: SecurityConfig, seed: int,
+            attacks: tuple[AnyAttack, ...] = ()) -> list[HostSpec]:
     """The hosts' specs with what a secured run gives each host (none when it is off):
     the ITC's host its road-side unit's credential, a vehicle host the pseudonym CA's,
-    to provision its vehicles at their departure; both the trust anchors."""
+    to provision its vehicles at their departure; both the trust anchors and the
+    authority's revocation list (the stolen credentials reported: agents.attacks)."""
     if config.mode == "off" or not specs:
         return specs
     virtual = controller_spec(specs[0].controller).crossing == "virtual-light"
     authority = Authority(config, seed, virtual_light=virtual)
+    revoked = revocations(attacks, attack_key(seed), config.crl_delay_s)
     return [msgspec.structs.replace(s, security=authority.host(
-        road_side_units=(ITC_ID,) if s.role == "itc" else (), vehicles=s.role == "vehicles"))
+        road_side_units=(ITC_ID,) if s.role == "itc" else (), vehicles=s.role == "vehicles",
+        revoked=revoked))
         for s in specs]
 
 

@@ -189,7 +189,8 @@ class Run:
             itc, name=name, role="vehicles", itc=None, fleet=None, agents=cfg.agents,
             attacks=cfg.attacks, attack_key=attack_key(cfg.seed) if cfg.attacks else 0)
             for name in cfg.host_names()[1:]]
-        return secured([itc, *vehicles], cfg.security, cfg.seed)  # credentials, if secured
+        return secured([itc, *vehicles], cfg.security, cfg.seed,  # credentials, if secured
+                       cfg.attacks)
 
     def _roster(self, files: ScenarioFiles) -> Roster:
         """The road-side unit at the junction's centre (the scenario's place for it)."""

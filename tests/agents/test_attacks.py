@@ -396,7 +396,8 @@ def test_a_stolen_ev_credential_verifies_where_a_fake_ev_is_refused() -> None:
     assert all(x.station_type == "ev" and x.sender_id == "v1" for x in stolen + fake)
     # The stolen credential is an EV's certificate: the screen takes its EV claims.
     assert _verdicts(authority, list(stolen), t_ns) == {"accepted": len(stolen)}
-    assert _verdicts(authority, list(fake), t_ns) == {"no_permission": len(fake)}
+    # A car's: its EV claims are refused (its beacon goes on as a car's, its request not).
+    assert _verdicts(authority, list(fake), t_ns) == {"role_refused": 1, "no_permission": 1}
 
 
 def _ev_frames(authority: Authority, k: int) -> list[Frame]:
@@ -443,3 +444,22 @@ def test_a_replayed_ev_frame_is_refused_by_whoever_took_it_and_when_stale() -> N
     # no generation location), and nobody after it: stale.
     assert take(10 * STEP + S, "v9") == {"accepted": 2}
     assert take(10 * STEP + 5 * S, "v10") == {"stale": 2}
+
+
+def _pic(spawn: Spawn, k: int) -> Agent:
+    ctx = VehicleContext(JMAP, VehicleAgentConfig(), STEP)
+    return controller_spec("vtl-pic").vehicle_factory(ctx)(spawn, k)
+
+
+def test_a_vtl_pic_attacker_reads_its_hosts_beacon_table_unless_it_overhears() -> None:
+    """The attacker wrapper passes the host's beacon table on to vtl-pic's car inside
+    (agents.ldm); an attacker that overhears beacons itself gets them one by one."""
+    attacks: tuple[at.AnyAttack, ...] = (at.ConstSpeed(agents=("v1",)),
+                                         at.DataReplay(agents=("v2",)))
+    host = AgentHost("vehicles", make_agent=at.with_attackers(_pic, attacks, KEY, JMAP, STEP))
+    host.handle(Tick(k=1, t_ns=STEP, spawned=(f.spawn("v1"), f.spawn("v2"), f.spawn("v3"))))
+    assert isinstance(host.agents["v1"], at.Attacker) and isinstance(host.agents["v2"],
+                                                                      at.Attacker)
+    table = host._table
+    assert table is not None and {"v1", "v3"} <= set(table.members)
+    assert "v2" not in table.members

@@ -10,7 +10,7 @@ import pytest
 
 from comms.frames import Frame
 from comms.security import policy as p
-from comms.security.authority import Authority, hashed_id8
+from comms.security.authority import Authority, Revocation, hashed_id8
 from comms.security.layer import SecurityLayer
 from comms.security.policy import SecurityConfig
 from comms.wire import Delivery, damage, encode
@@ -71,6 +71,7 @@ def _traffic(mode: str) -> list[str]:
         f.beacon("v1", seq=2, t_ns=t),  # unsigned
         _signed(foreign, f.beacon("v1", seq=3, t_ns=t)),  # another authority's certificate
         _signed(vehicles, f.beacon("v1", seq=4, t_ns=t, station="ev")),  # a car claims the EV role
+        # (refused: handed over as a car's beacon)
         _signed(vehicles, f.ev_request("v1", seq=5, t_ns=t)),  # a car asks for priority
         vehicles.sign("v1", [f.beacon("v9", seq=6, t_ns=t)])[0],  # v1 signs as v9
         _signed(vehicles, f.beacon("v1", seq=7, t_ns=t - 3 * S)),  # generated 3 s ago
@@ -87,7 +88,7 @@ def _traffic(mode: str) -> list[str]:
 @pytest.mark.parametrize("mode", MODES)
 def test_every_verdict(mode: str) -> None:
     assert _traffic(mode) == [
-        p.ACCEPTED, p.UNSIGNED, p.UNKNOWN_CERTIFICATE, p.NO_PERMISSION, p.NO_PERMISSION,
+        p.ACCEPTED, p.UNSIGNED, p.UNKNOWN_CERTIFICATE, p.ROLE_REFUSED, p.NO_PERMISSION,
         p.WRONG_SENDER, p.STALE, p.BAD_SIGNATURE, p.BAD_SIGNATURE, p.ACCEPTED, p.REPLAY,
         p.EXPIRED]
 
@@ -180,3 +181,78 @@ def test_a_damaged_copy_that_still_decodes_is_screened(mode: str) -> None:
     assert [d.frame for d in out[:1]] == [signed] and out[1:] == [broken]
     report = rsu.report()
     assert report.verdicts == {p.ACCEPTED: 1, p.UNSIGNED: 1}
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_a_role_its_certificate_does_not_permit_is_refused_the_vehicle_kept(mode: str) -> None:
+    """A car's beacon claiming the EV role reaches its receivers as a car's beacon, its
+    claim counted as refused (SAE J3287's checks flag it, the role is not granted); its
+    request for priority is refused outright; an EV's certificate is never read as a
+    car's the other way round, and a refused claim is screened like any frame after."""
+    itc, vehicles = _layers(mode)
+    claim = _signed(vehicles, f.beacon("v1", seq=4, t_ns=S, station="ev"))
+    box = f.by_index([Delivery(arrival_t_ns=S + MS, to=("a", "itc"), frame=claim)])  # type: ignore[arg-type]
+    (out,) = itc.screen(box.receivers, box.items, {}, {"a", "itc"})
+    assert out.to == (0, 1) and out.frame is not None
+    assert out.frame.station_type == "car"
+    assert msgspec.structs.replace(out.frame, station_type="ev") == claim  # nothing else
+    report = itc.report()
+    assert report.verdicts == {p.ROLE_REFUSED: 2}
+    assert {(r.sender, r.seq, r.verdict) for r in report.rejected} == {("v1", 4, p.ROLE_REFUSED)}
+    assert _verdicts(itc, [claim], S + 2 * MS) == [p.REPLAY]
+    assert _verdicts(itc, [_flip_signature(claim)], S + 2 * MS) == [p.BAD_SIGNATURE]
+    assert _verdicts(itc, [_signed(vehicles, f.ev_request("v1", seq=5, t_ns=S))],
+                     S + MS) == [p.NO_PERMISSION]
+    # An EV's certificate permits no car's beacon: not demoted (nor ever promoted).
+    assert _verdicts(itc, [_signed(vehicles, f.beacon("ev1", seq=6, t_ns=S))],
+                     S + MS) == [p.NO_PERMISSION]
+
+
+def _revoking(mode: str, entry: Revocation) -> tuple[SecurityLayer, SecurityLayer]:
+    authority = Authority(SecurityConfig(mode=mode), 1)  # type: ignore[arg-type]
+    itc = SecurityLayer(authority.host(("itc",), revoked=(entry,)))
+    vehicles = SecurityLayer(authority.host(vehicles=True, revoked=(entry,)))
+    vehicles.enrol("v1", "ev", 2 * S)  # a car holding an EV's credential (stolen)
+    vehicles.enrol("v2", "car", 2 * S)
+    vehicles.enrol("ev1", "ev", 0)
+    return itc, vehicles
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_a_revoked_credential_is_refused_from_when_its_receivers_know(mode: str) -> None:
+    """The authority's list revokes the EV credentials a stolen_ev attack took (here v1's,
+    issued in its window) from known_from_ns on: before that they pass."""
+    entry = Revocation(agents=("v1",), share=1.0, salt=0, t0_ns=S, t1_ns=-1,
+                       known_from_ns=5 * S)
+    itc, vehicles = _revoking(mode, entry)
+    assert _verdicts(itc, [_signed(vehicles, f.ev_request("v1", seq=1, t_ns=4 * S))],
+                     4 * S + MS) == [p.ACCEPTED]
+    stolen = [_signed(vehicles, f.beacon("v1", seq=2, t_ns=5 * S, station="ev")),
+              _signed(vehicles, f.ev_request("v1", seq=3, t_ns=5 * S))]
+    assert _verdicts(itc, stolen, 5 * S + MS) == [p.REVOKED, p.REVOKED]
+    # Not revoked: a car's credential, and an EV's issued before the attack's window.
+    assert _verdicts(itc, [_signed(vehicles, f.ev_request("ev1", seq=1, t_ns=5 * S)),
+                           _signed(vehicles, f.beacon("v2", seq=1, t_ns=5 * S))],
+                     5 * S + MS) == [p.ACCEPTED, p.ACCEPTED]
+    assert not Revocation(agents=("v1",), share=1.0, salt=0, t0_ns=0, t1_ns=S,
+                          known_from_ns=0).covers(vehicles.credential_of("v1"))  # type: ignore[arg-type]
+
+
+def test_the_revocation_list_names_the_stolen_credentials_as_the_attack_chose_them() -> None:
+    """agents.attacks.revocations: the credentials of the reported stolen_ev attacks, from
+    the report plus security.crl_delay_s; the same ids as the attack takes."""
+    from agents import attacks as at
+    from comms.security.authority import provision
+
+    attacks: tuple[at.AnyAttack, ...] = (
+        at.StolenEv(share=0.5, reported_s=30.0, t0_s=10.0), at.StolenEv(share=0.5),
+        at.FakeEv())
+    (entry,) = at.revocations(attacks, 99, crl_delay_s=2.5)
+    assert entry.known_from_ns == 32_500 * MS and entry.t0_ns == 10 * S and entry.t1_ns == -1
+    authority = Authority(SecurityConfig(mode="modelled"), 1)
+    ids = [f"v{i:04d}" for i in range(200)]
+    covered = {v for v in ids if entry.covers(provision(
+        authority.crypto, authority.pseudonym_ca, v, authority.roles["ev"], 10 * S,
+        authority.lifetime_ns).certificate)}
+    taken = {v for v in ids if 0 in at.attacks_of(attacks, 99, v, "car")}
+    assert covered == taken and 60 < len(taken) < 140

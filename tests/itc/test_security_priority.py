@@ -88,8 +88,10 @@ def test_a_car_claiming_the_ev_role_gets_no_ack_and_no_priority(controller: str,
     junction.run(40)
     assert junction.acks == []
     assert not junction.sees_an_ev
-    assert set(junction.verdicts) == {p.NO_PERMISSION}
-    assert junction.verdicts[p.NO_PERMISSION] == 40 + 6  # every beacon and request
+    # Every request is refused; every beacon's EV claim too, the beacon taken as a car's:
+    # the ITC knows the car is there, and plans it as a car (SAE J3287's SSP check).
+    assert junction.verdicts == {p.NO_PERMISSION: 6, p.ROLE_REFUSED: 40}
+    assert "x9" in junction.agent.view.vehicles
 
 
 @pytest.mark.parametrize("controller", CONTROLLERS)
