@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from comms.frames import Beacon, EvRequest
+from comms.frames import Beacon, EvRequest, Reservation
 from logs.packing import PACKED
 from logs.reader import iter_records
 from tests.sim.conftest import CliRun
@@ -219,6 +219,7 @@ share = 0.1
 [[attacks]]
 kind = "stolen_ev"
 share = 0.1
+reported_s = 60.0
 [[attacks]]
 kind = "ev_replay"
 agents = ["car"]
@@ -292,23 +293,35 @@ def test_data_replay_sybil_speaks_only_under_its_pseudonyms(signed: tuple[Signed
         f"v0004~{j}" for j in range(1, 6)}
 
 
-def test_a_stolen_credential_passes_where_a_fake_ev_is_refused(
+def test_a_stolen_credential_passes_until_revoked_where_a_fake_ev_is_refused(
         signed: tuple[SignedLog, dict]) -> None:
     run, summary = signed
     thieves = run.attackers("stolen_ev")
     fakes = [v for v in run.attackers("fake_ev") if v not in thieves]  # both: it holds one
     assert fakes and thieves
-    for v in fakes:  # each copy of its frames that reached anyone was refused
+    granted = {d for x in run.frames["itc"] if isinstance(x, Reservation) for d in x.dest}
+    for v in fakes:  # each copy of its frames that reached anyone was refused its EV claim
         assert run.departed[v] != "ev"
-        verdicts = [run.refused[(v, x.seq)] for x in run.frames[v]]  # type: ignore[attr-defined]
-        assert all(seen <= {"no_permission"} for seen in verdicts) and any(verdicts)
+        for x in run.frames[v]:
+            seen = run.refused[(v, x.seq)]  # type: ignore[attr-defined]
+            assert seen <= {"role_refused" if isinstance(x, Beacon) else "no_permission"}
+        assert any(run.refused[(v, x.seq)] for x in run.frames[v])  # type: ignore[attr-defined]
+        assert v in granted  # its beacons went on as a car's: the ITC planned it
+    revoked_at = 60 * NS  # reported_s, security.crl_delay_s 0
+    assert any(x.send_t_ns >= revoked_at for v in thieves for x in run.frames[v])  # type: ignore[attr-defined]
     for v in thieves:
         assert run.departed[v] != "ev" and any(isinstance(x, EvRequest) for x in run.frames[v])
-        # refused only where the ev_replay attackers sent them again, never for its
-        # credential
-        assert all(run.refused[(v, x.seq)] <= {"replay", "stale"} for x in run.frames[v])  # type: ignore[attr-defined]
-    # What got through: the thieves' EV claims, the ITC's copies among them.
+        for x in run.frames[v]:
+            seen = run.refused[(v, x.seq)]  # type: ignore[attr-defined]
+            if x.send_t_ns < revoked_at - NS:  # type: ignore[attr-defined]
+                # refused only where the ev_replay attackers sent them again
+                assert seen <= {"replay", "stale"}
+            elif x.send_t_ns > revoked_at + NS:  # type: ignore[attr-defined]
+                assert seen and seen <= {"revoked"}
+    # What got through: the thieves' EV claims before the revocation, the ITC's copies
+    # among them; the fakes' were all refused.
     assert summary["spoofed_ev_accepted_itc"] > 0
+    assert summary["frames_rejected_revoked"] > 0 and summary["frames_rejected_role_refused"] > 0
     assert summary["spoofed_ev_accepted"] < summary["spoofed_ev_delivered"]  # fakes refused
 
 
