@@ -48,7 +48,7 @@ def _feed(sink: AttackOutcomes, attacked: bool = True) -> None:
         ("e1", 3, "itc", 2 * S), ("e1", 3, "v2", 2 * S), ("e1", 3, "v9", 2 * S),  # replays
         ("v2", 5, "v1", S), ("v2", 5, "itc", S)]), 2 * S)  # forged rsu: 2
     sink("/v2x/security", _refused([
-        ("v1", 1, "itc", "no_permission"), ("v1~1", 1, "itc", "wrong_sender"),
+        ("v1", 1, "itc", "role_refused"), ("v1~1", 1, "itc", "wrong_sender"),  # (taken as a car's)
         ("e1", 3, "itc", "replay"), ("e1", 3, "v2", "replay"),
         ("v2", 5, "itc", "no_permission")]), 3 * S)
 
