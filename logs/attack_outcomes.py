@@ -15,8 +15,9 @@ apart by the ground truth, never by what a frame claims of itself:
 A copy that reached its receiver and was not refused counts as accepted (a receiver that
 left in between is not told apart; a beacon whose claimed role its host refused,
 `role_refused`, counts as refused: it was handed over as a car's, its lie not believed);
-those accepted by the ITC, whose decisions they sway, are counted apart too (`<lie>_accepted_itc`). Nothing is counted, and the summary has none of these
-keys, in a run without attackers (no `attack` log on /agents/log).
+those accepted by the ITC, whose decisions they sway, are counted apart too
+(`<lie>_accepted_itc`). Nothing is counted, and the summary has none of these keys, in a
+run without attackers (no `attack` log on /agents/log).
 """
 
 from __future__ import annotations

@@ -89,7 +89,7 @@ class _Frame:
     verdict: str | None
     cert: _Cert | None
     signature_ok: bool | None = None
-    demoted: Frame | None = None  # a beacon whose role claim is refused: it as a car's
+    role_refused: bool = False  # a beacon whose role claim is refused: taken as a car's
 
 
 @dataclass(frozen=True)
@@ -216,7 +216,7 @@ class SecurityLayer:
                         for i in to]
             accepted = [i for i, v in zip(to, verdicts, strict=True) if v in _HANDED_OVER]
             if p.ROLE_REFUSED in verdicts:  # handed over as a car's beacon
-                demoted = self._frames[frame.security.signature].demoted  # type: ignore[union-attr]
+                demoted = msgspec.structs.replace(frame, station_type=p.PLAIN_ROLE)
                 out.append(Delivery(arrival_t_ns=delivery.arrival_t_ns, to=tuple(accepted),
                                     frame=demoted))  # type: ignore[arg-type]
             elif len(accepted) == len(delivery.to):
@@ -264,7 +264,7 @@ class SecurityLayer:
             return p.REPLAY
         seen[envelope.signature] = frame.send_t_ns
         self._clock[receiver] = clock_ns
-        return p.ACCEPTED if known.demoted is None else p.ROLE_REFUSED
+        return p.ROLE_REFUSED if known.role_refused else p.ACCEPTED
 
     def _static(self, frame: Frame, envelope: Envelope) -> _Frame:
         """What can be said of a frame before a receiver's clock counts: its certificate
@@ -275,16 +275,16 @@ class SecurityLayer:
         frame_type = type(frame).__name__
         psid = p.PSID_OF[frame_type]
         perms = cert.cert.permissions
-        demoted = None
+        refused = False
         if envelope.psid != psid:
             return _Frame(frame, p.NO_PERMISSION, cert)
         if not p.permits(perms, psid, frame.station_type, frame_type):
             if type(frame) is not Beacon or not p.permits(perms, psid, p.PLAIN_ROLE, frame_type):
                 return _Frame(frame, p.NO_PERMISSION, cert)
-            demoted = msgspec.structs.replace(frame, station_type=p.PLAIN_ROLE)
+            refused = True
         if cert.cert.subject != frame.sender_id:
             return _Frame(frame, p.WRONG_SENDER, cert)
-        return _Frame(frame, None, cert, demoted=demoted)
+        return _Frame(frame, None, cert, role_refused=refused)
 
     def _check(self, cert: Certificate) -> _Cert:
         """A certificate checked against its issuer (cached: once per host)."""
