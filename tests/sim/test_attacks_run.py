@@ -310,16 +310,20 @@ def test_a_stolen_credential_passes_until_revoked_where_a_fake_ev_is_refused(
     # thief excepted).
     assert [v for v in fakes if v in granted]
     revoked_at = 60 * NS  # reported_s, security.crl_delay_s 0
-    assert any(x.send_t_ns >= revoked_at for v in thieves for x in run.frames[v])  # type: ignore[attr-defined]
+    assert any(run.refused[(v, x.seq)] == {"revoked"} for v in thieves for x in run.frames[v]  # type: ignore[attr-defined]
+               if x.send_t_ns >= revoked_at)  # type: ignore[attr-defined]
+    replayed = {(x.sender_id, x.seq) for _, _, x in run.relayed}  # type: ignore[attr-defined]
     for v in thieves:
         assert run.departed[v] != "ev" and any(isinstance(x, EvRequest) for x in run.frames[v])
         for x in run.frames[v]:
             seen = run.refused[(v, x.seq)]  # type: ignore[attr-defined]
-            if x.send_t_ns < revoked_at - NS:  # type: ignore[attr-defined]
-                # refused only where the ev_replay attackers sent them again
-                assert seen <= {"replay", "stale"}
+            if x.send_t_ns < revoked_at:  # type: ignore[attr-defined]
+                # refused only where the ev_replay attackers sent it again (a replay of a
+                # replay may come after the revocation)
+                assert not seen or ((v, x.seq) in replayed  # type: ignore[attr-defined]
+                                    and seen <= {"replay", "stale", "revoked"})
             elif x.send_t_ns > revoked_at + NS:  # type: ignore[attr-defined]
-                assert seen and seen <= {"revoked"}
+                assert seen <= {"revoked"}  # (the run's last step's reach no one)
     # What got through: the thieves' EV claims before the revocation, the ITC's copies
     # among them; the fakes' were all refused.
     assert summary["spoofed_ev_accepted_itc"] > 0
