@@ -246,8 +246,10 @@ class ZenohTransport:
                 self._host_keys[host], bus_auth.TICK, self.keys.run_id, host, self._nonce,
                 data))
 
-    def _next(self, deadline: float, waiting: set[str],
-              what: str) -> tuple[str, bytes, bytes | None]:
+    def _next(self, deadline: float, waiting: set[str], what: str,
+              within_s: float | None = None) -> tuple[str, bytes, bytes | None]:
+        """The next message in the inbox; past the deadline, a HostFailure naming the
+        hosts of `waiting` and the time they had (within_s, else host_timeout_s)."""
         while True:
             problem = self.health_check()
             if problem:
@@ -255,8 +257,9 @@ class ZenohTransport:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 names = ", ".join(sorted(waiting))
+                had_s = self.timeout_s if within_s is None else within_s
                 raise HostFailure(
-                    f"host(s) {names} did not answer {what} within {self.timeout_s:g} s"
+                    f"host(s) {names} did not answer {what} within {had_s:g} s"
                     f"{self._check.refused_on(waiting)}"
                 )
             try:
@@ -285,11 +288,20 @@ class ZenohTransport:
             return None
         return ready
 
-    def wait_ready(self, timeout_s: float) -> None:
+    def wait_ready(self, timeout_s: float,
+                   host_timeouts_s: Mapping[str, float] | None = None) -> None:
+        """Wait for every host's Ready: each host for timeout_s, or for its own time in
+        host_timeouts_s (the external hosts': external_timeout_s), from now. The first
+        host whose time is up ends the wait (a HostFailure naming it, and what was
+        refused on its key)."""
+        start = time.monotonic()
+        limits_s = {host: timeout_s for host in self.hosts} | dict(host_timeouts_s or {})
         waiting = set(self.hosts)
-        deadline = time.monotonic() + timeout_s
         while waiting:
-            key, data, attachment = self._next(deadline, waiting, "the start-up handshake")
+            within_s = min(limits_s[host] for host in waiting)
+            late = {host for host in waiting if limits_s[host] == within_s}
+            key, data, attachment = self._next(start + within_s, late,
+                                               "the start-up handshake", within_s)
             if "/ready/" not in key:  # a Done before the first tick: no answer to anything
                 self._check.accept(self.keys.host_of(key), data, 0, set(), key, attachment,
                                    str(self._nonce))

@@ -303,13 +303,14 @@ class Run:
                                light_hosts=frozenset({ITC_HOST}), faults=faults,
                                overlap_record=True)
             driver.start()
-            ready_s = READY_TIMEOUT_S
             if cfg.external_hosts:
-                ready_s = max(ready_s, cfg.external_timeout_s)
-                self._notify(f"waiting up to {ready_s:g} s for external host(s) "
-                             f"{', '.join(cfg.external_hosts)} on {', '.join(cfg.listen)} "
-                             f"(run {self.run_id}; docs/wire.md says how to join)")
-            transport.wait_ready(ready_s)
+                self._notify(f"waiting up to {cfg.external_timeout_s:g} s for external "
+                             f"host(s) {', '.join(cfg.external_hosts)} on "
+                             f"{', '.join(cfg.listen)} (run {self.run_id}; docs/wire.md "
+                             "says how to join)")
+            # the built-in hosts get READY_TIMEOUT_S, the external ones their own time
+            transport.wait_ready(READY_TIMEOUT_S, dict.fromkeys(cfg.external_hosts,
+                                                                cfg.external_timeout_s))
             wall_start = time.perf_counter()
             self._loop(sim, driver, recorder, wall_start)
         except HostFailure as exc:

@@ -268,6 +268,23 @@ def test_a_silent_host_fails_the_start_up_by_name(rig: Rig) -> None:
         srv.wait_ready(0.3)
 
 
+def test_a_host_with_its_own_time_fails_the_start_up_when_that_time_is_up(rig: Rig) -> None:
+    """An external host's time (external_timeout_s) is its own: shorter than the others',
+    the wait ends when it is up, and the error says that time; longer, the others'
+    shorter time does not cut it."""
+    keys = rig.keys()
+    srv = rig.server(keys, ("h1", "outside"), timeout_s=0.3)
+    rig.host(keys, "h1")
+    started = time.monotonic()
+    with pytest.raises(HostFailure, match=r"host\(s\) outside did not answer the start-up "
+                                          r"handshake within 0.5 s"):
+        srv.wait_ready(30.0, {"outside": 0.5})
+    assert time.monotonic() - started < 10.0
+    srv2 = rig.server(keys, ("late",), timeout_s=0.3)
+    threading.Timer(0.8, lambda: rig.host(keys, "late")).start()
+    srv2.wait_ready(0.2, {"late": 20.0})  # its own 20 s, not the 0.2 s of the others
+
+
 def test_health_check_aborts_waiting_at_once(rig: Rig) -> None:
     keys = rig.keys()
     calls = []

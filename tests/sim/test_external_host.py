@@ -18,13 +18,14 @@ from comms import bus_auth, wire
 from comms.keys import RunKeys
 from comms.zenoh_transport import open_session
 from sim.config import resolve_config
-from sim.pipeline.run import Run, RunAborted, RunResult
+from sim.pipeline.run import READY_TIMEOUT_S, Run, RunAborted, RunResult
 from tests.comms.tls_certs import make_certs
 from tests.sim.conftest import CliRun, comparable
 
 pytestmark = pytest.mark.slow
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "external_itc.py"
+REFUSAL_TIMEOUT_S = 10.0  # how long the run of the refused host waits for it
 
 
 def _free_port() -> int:
@@ -107,33 +108,46 @@ def test_without_a_key_file_the_run_makes_one_for_itself_and_removes_it(
 def test_an_external_host_with_another_key_is_refused(tmp_path: Path) -> None:
     """The example does not take the run's set-up for the run's (its proof is made with
     the run's key), and a Ready made with another key does not let the run start: it
-    waits for its host and gives up, saying what it refused."""
+    waits for its host for external_timeout_s, not longer, and gives up, saying what it
+    refused."""
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
     key = _key_file(tmp_path / "itc.key")
     wrong = _key_file(tmp_path / "wrong.key")
     run = RunThread([f'listen=["{endpoint}"]', 'external_hosts=["itc"]',
-                     "external_timeout_s=8", f'bus.key_file="{key}"'], tmp_path)
-    host = _example("--connect", endpoint, "--wait", "5", "--key-file", str(wrong))
-    assert host.returncode != 0
-    assert "with a valid proof for host itc" in host.stderr, host.stderr
+                     f"external_timeout_s={REFUSAL_TIMEOUT_S:g}", f'bus.key_file="{key}"'],
+                    tmp_path)
+    # The example, meanwhile: it asks for the set-up while the run waits.
+    host = subprocess.Popen([sys.executable, str(EXAMPLE), "--connect", endpoint,
+                             "--wait", "4", "--key-file", str(wrong)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     # A host that ignores the proof of the set-up and announces itself with its key.
     session = open_session(connect=(endpoint,))
+    started = time.monotonic()
     try:
         keys = RunKeys(run.run.run_id)
         ready = wire.encode(wire.Ready(host="itc"))
         proof = bus_auth.proof(bus_auth.read_key_file(wrong), bus_auth.READY, keys.run_id,
                                "itc", 0, ready)
         pub = session.declare_publisher(keys.ready("itc"))
-        deadline = time.monotonic() + 3
+        deadline = time.monotonic() + 5
         while time.monotonic() < deadline:
             pub.put(ready, attachment=proof)
             time.sleep(0.1)
+        _, stderr = host.communicate(timeout=180)
         outcome = run.join(60)
     finally:
         session.close()
+        if host.poll() is None:
+            host.kill()
+    waited_s = time.monotonic() - started
+    assert host.returncode != 0
+    assert "with a valid proof for host itc" in stderr, stderr
     assert isinstance(outcome, RunAborted), repr(outcome)
-    assert "itc did not answer the start-up handshake" in str(outcome)
+    assert (f"itc did not answer the start-up handshake within {REFUSAL_TIMEOUT_S:g} s"
+            in str(outcome)), str(outcome)
     assert "refused on their keys: itc:" in str(outcome) and "bad_proof" in str(outcome)
+    # Its time, not the built-in hosts' (READY_TIMEOUT_S, 60 s): it once waited that long.
+    assert waited_s < READY_TIMEOUT_S - 20, waited_s
 
 
 def test_over_mutual_tls_with_access_control(tmp_path: Path, reference: CliRun) -> None:
