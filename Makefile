@@ -21,8 +21,10 @@ lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/mypy comms itc agents sim logs
 
+# Two pytest-xdist workers, a test file to a worker (tests/conftest.py's groups), in the
+# order collected: the readers of the background sweep of `short` runs last.
 test: lint
-	$(BIN)/pytest
+	$(BIN)/pytest -n 2 --dist loadgroup --no-loadscope-reorder
 
 bench: $(STAMP)
 	$(BIN)/vtl bench

@@ -14,8 +14,8 @@ from logs import records as rec
 from logs.reader import LogError, RunLog, iter_records, read_log
 from logs.recorder import Recorder
 from logs.records import LOG_FORMAT
-from sim.cli import main
 from tests import factories
+from tests.sim.conftest import CliRun
 
 STEP_NS = 100_000_000
 
@@ -95,12 +95,9 @@ def test_recorder_to_a_path_makes_the_directory(tmp_path: Path) -> None:
 # -- a file whose writer died ---------------------------------------------------------------
 
 @pytest.fixture(scope="module")
-def finished_mcap(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    out = tmp_path_factory.mktemp("run")
-    assert main(["run", "--profile", "smoke", "--set", "drain_s=0", "--out", str(out),
-                 "-q"]) == 0
-    (run_dir,) = out.iterdir()
-    return run_dir / "run.mcap"
+def finished_mcap(reference: CliRun) -> Path:
+    """The session's reference run's log (the smoke ramp, no drain): only read here."""
+    return reference.mcap
 
 
 @pytest.mark.slow

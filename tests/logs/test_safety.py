@@ -10,6 +10,7 @@ interpolates is exact: the hand-computed figures hold to the float precision.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -24,6 +25,7 @@ from logs.reader import iter_records
 from logs.recorder import Recorder
 from logs.safety import HARD_BRAKE_MPS2, SUMMARY_KEYS, PathProjector, Safety, segment_ends_ns
 from tests import factories
+from tests.sim.conftest import CliRun
 
 NS_PER_S = 1_000_000_000
 STEP_NS = NS_PER_S // 10
@@ -327,27 +329,25 @@ def test_live_and_from_the_file_the_same(tmp_path: Path) -> None:
 
 
 # -- a real run -------------------------------------------------------------------------
-def _real_run(tmp_path: Path, controller: str) -> tuple[dict, list[dict], dict]:
-    from sim.cli import main
-
-    assert main(["run", "--profile", "smoke", "--controller", controller, "--out",
-                 str(tmp_path), "-q"]) == 0
-    (run_dir,) = [p for p in tmp_path.iterdir() if p.is_dir()]
+def _real_run(made: CliRun) -> tuple[dict, list[dict], dict]:
+    """Safety's figures from a smoke run's log, with the run's summary."""
     safety = Safety()
     setup: rec.RunSetup | None = None
-    for topic, record, t_ns in iter_records(run_dir / "run.mcap"):
+    for topic, record, t_ns in iter_records(made.mcap):
         setup = record if isinstance(record, rec.RunSetup) else setup
         safety(topic, record, t_ns)
     assert setup is not None
     run, segments = safety.summary(segment_ends_ns(setup))
-    return run, segments, msgspec.json.decode((run_dir / "summary.json").read_bytes())
+    return run, segments, made.summary
 
 
 @pytest.mark.slow
-def test_a_real_vtl_ev_and_fixed_run_are_plausible(tmp_path: Path) -> None:
-    run, segments, metrics = _real_run(tmp_path / "vtl-ev", "vtl-ev")
-    # Every vehicle that arrived crossed the line once (the smoke ramp's all go through),
-    # and so may some still in the network.
+def test_a_real_vtl_ev_and_fixed_run_are_plausible(shared_run: Callable[..., CliRun],
+                                                   reference: CliRun) -> None:
+    """The session's smoke runs of vtl-ev and fixed (no drain: read by other tests too)."""
+    run, segments, metrics = _real_run(shared_run("--controller", "vtl-ev"))
+    # Every vehicle that arrived crossed the line once, and so may some still in the
+    # network.
     assert 0 < metrics["arrived"] <= run["crossings"] <= metrics["departed"]
     assert sum(s["crossings"] for s in segments) <= run["crossings"]
     assert metrics["collisions"] == 0 and run["conflict_overlaps"] == 0
@@ -358,7 +358,7 @@ def test_a_real_vtl_ev_and_fixed_run_are_plausible(tmp_path: Path) -> None:
     assert run["max_window_miss_s"] is None or run["max_window_miss_s"] < 0.1
     assert run["hard_brakes"] >= 0 and run["pet_by_zone"]
 
-    fixed, _, fixed_metrics = _real_run(tmp_path / "fixed", "fixed")
+    fixed, _, fixed_metrics = _real_run(reference)
     assert fixed["crossings_on_red"] == 0 and fixed["crossings_on_yellow"] is not None
     assert fixed["crossings_without_slot"] is None  # no reservations in a fixed light's run
     assert fixed_metrics["collisions"] == 0 and fixed["conflict_overlaps"] == 0

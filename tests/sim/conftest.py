@@ -72,37 +72,6 @@ def comparable(summary: dict) -> dict:
 
 
 @pytest.fixture(scope="session")
-def smoke_run(tmp_path_factory: pytest.TempPathFactory) -> Callable[..., CliRun]:
-    """Make a smoke run with extra CLI arguments into a fresh directory."""
-
-    def make(*args: str) -> CliRun:
-        return cli_run(tmp_path_factory.mktemp("run"), *args)
-
-    return make
-
-
-@pytest.fixture(scope="session")
-def shared_run(smoke_run: Callable[..., CliRun]) -> Callable[..., CliRun]:
-    """Like smoke_run, but one run per set of arguments for the whole session: for tests
-    that only read a run (never for a test of determinism, which needs a fresh one)."""
-    made: dict[tuple[str, ...], CliRun] = {}
-
-    def get(*args: str) -> CliRun:
-        if args not in made:
-            made[args] = smoke_run(*args)
-        return made[args]
-
-    return get
-
-
-@pytest.fixture(scope="session")
-def reference(shared_run: Callable[..., CliRun]) -> CliRun:
-    """The reference: smoke profile, seed 1, in one process. Its controller, fixed, is the
-    default, and so is seed 1: the run of shared_run("--controller", "fixed") too."""
-    return shared_run("--controller", "fixed")
-
-
-@pytest.fixture(scope="session")
 def reference_procs(smoke_run: Callable[..., CliRun]) -> CliRun:
     """The reference's configuration with ITC and vehicle hosts as separate processes."""
     return smoke_run("--seed", "1", "--layout", "procs")

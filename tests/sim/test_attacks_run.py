@@ -222,9 +222,13 @@ share = 0.1
 [[attacks]]
 kind = "ev_replay"
 agents = ["car"]
-share = 0.1
+share = 0.03
 delay_s = 1.0
 """
+# ev_replay's share: each of its radios sends again every EV claim it hears (the EVs', the
+# fakes' and the thieves' beacons among them), to every receiver. At 0.1 (9 radios) the
+# replays made 152 000 delivered copies; at 0.03, 2 radios and 22 000 copies: the run's CPU
+# time 70 -> 54 s, and every test below passes on either.
 
 
 class SignedLog(Log):

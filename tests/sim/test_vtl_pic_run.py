@@ -17,6 +17,7 @@ pytestmark = pytest.mark.slow
 
 EV_PHASES_FROM = 6  # phases 3 x 2 + ...: a green of one approach alone (an EV's)
 # The EV comparison runs on the smoke ramp with 10 % EVs and a drain: short enough for CI.
+# vtl-pic's run of these is made once (shared_run) for the tests that only read it.
 MANY_EVS = ("--set", "demand.ev_share=0.1", "--set", "drain_s=40")
 
 
@@ -34,8 +35,8 @@ def _sent(run: CliRun) -> tuple[Counter[str], set[int]]:
 
 
 def test_vtl_pic_smoke_is_safe_and_the_cars_run_the_light(
-        smoke_run: Callable[..., CliRun]) -> None:
-    run = smoke_run("--controller", "vtl-pic", "--set", "drain_s=40")  # > one 70 s cycle
+        shared_run: Callable[..., CliRun]) -> None:
+    run = shared_run("--controller", "vtl-pic", *MANY_EVS)  # the drain: > one 70 s cycle
     assert run.summary["controller"] == "vtl-pic"
     assert run.summary["collisions"] == 0
     assert run.summary["arrived"] > 0
@@ -45,9 +46,9 @@ def test_vtl_pic_smoke_is_safe_and_the_cars_run_the_light(
 
 
 def test_vtl_pic_ev_waits_less_than_fixed_and_not_without_requests(
-        smoke_run: Callable[..., CliRun]) -> None:
+        smoke_run: Callable[..., CliRun], shared_run: Callable[..., CliRun]) -> None:
     fixed = smoke_run("--controller", "fixed", *MANY_EVS)
-    pic = smoke_run("--controller", "vtl-pic", *MANY_EVS)
+    pic = shared_run("--controller", "vtl-pic", *MANY_EVS)
     deaf = smoke_run("--controller", "vtl-pic", *MANY_EVS,
                      "--set", "channel.frames.EvRequest.loss=1.0")
     assert fixed.summary["mean_wait_s_ev"] is not None  # the seed has EVs
@@ -81,9 +82,10 @@ def _motion(run: CliRun) -> list[tuple[str, int, bytes]]:
             for topic, record, t_ns in iter_records(run.mcap) if topic in MOTION]
 
 
-def test_listening_less_changes_nothing_a_car_does(smoke_run: Callable[..., CliRun]) -> None:
+def test_listening_less_changes_nothing_a_car_does(smoke_run: Callable[..., CliRun],
+                                                  shared_run: Callable[..., CliRun]) -> None:
     """The listen rule against every car taking every beacon: same frames, same motion."""
-    rule = smoke_run("--controller", "vtl-pic", *MANY_EVS)
+    rule = shared_run("--controller", "vtl-pic", *MANY_EVS)
     everything = smoke_run("--controller", "vtl-pic", *MANY_EVS,
                            "--set", "agents.vtl_pic.listen_all=true")
     assert _motion(rule) == _motion(everything)
