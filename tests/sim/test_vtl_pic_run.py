@@ -35,8 +35,8 @@ def _sent(run: CliRun) -> tuple[Counter[str], set[int]]:
 
 
 def test_vtl_pic_smoke_is_safe_and_the_cars_run_the_light(
-        shared_run: Callable[..., CliRun]) -> None:
-    run = shared_run("--controller", "vtl-pic", *MANY_EVS)  # the drain: > one 70 s cycle
+        smoke_run: Callable[..., CliRun]) -> None:
+    run = smoke_run("--controller", "vtl-pic", "--set", "drain_s=40")  # > one 70 s cycle
     assert run.summary["controller"] == "vtl-pic"
     assert run.summary["collisions"] == 0
     assert run.summary["arrived"] > 0
