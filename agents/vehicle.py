@@ -127,6 +127,8 @@ class VehicleAgent:
         self._in_failsafe = False
         self._failsafe_counted = False
         self._committed = False  # late on its plan and unable to stop: crosses at speed
+        self._late_ns = 0  # its late report (Beacon.late_ns) for the reservation it holds
+        self._report_now = False  # it has just fallen late: a beacon goes at once
 
     def step(self, step: StepInput) -> StepOutput:
         out = StepOutput()
@@ -136,7 +138,9 @@ class VehicleAgent:
         if state is None:  # not in the network this step (should not happen)
             return out
         self.obey(step, state, out)
-        if not step.event and step.k % self._beacon_every == self._beacon_phase:
+        due = step.k % self._beacon_every == self._beacon_phase or self._report_now
+        if not step.event and due:
+            self._report_now = False
             out.frames.append(self.beacon(step.t_ns, state))
         return out
 
@@ -208,6 +212,7 @@ class VehicleAgent:
                 vehicle_id=self.agent_id, lane_change_mode=cfg.junction_lane_change_mode))
         d = state.dist_to_stop_m
         if d < 0:  # crossing or past the junction: SUMO drives
+            self._report(0)
             self._in_failsafe = False
             self._committed = False
             return -1.0
@@ -218,16 +223,24 @@ class VehicleAgent:
             if self.reservation is not None:
                 self._void_rev = max(self._void_rev, self.reservation.revision)
             self._committed = False
+            self._report(0)
             return self._failsafe_speed(step, state, d, out)
         res = self.valid_reservation(step.t_ns)
-        if res is not None:
+        if res is None:
+            self._report(0)
+        else:
             my_t = self._own_time_ns(res)
+            cap = self._cap(state.lane_id)
+            line_speed = self._line_speed(state.lane_id)
+            at_line = line_speed if 0 < line_speed < cap else cap
+            soonest_s = time_to_line(d, state.speed_mps, self.limits.accel_mps2, cap, at_line,
+                                     self.limits.decel_mps2)
+            self._report(step.t_ns + round(soonest_s * NS_PER_S) - my_t)
             if step.t_ns <= my_t + res.late_tolerance_ns:
                 self._in_failsafe = False
                 self._failsafe_counted = False
-                return self._arrival_speed(d, state.speed_mps, (my_t - step.t_ns) / NS_PER_S,
-                                           self._line_speed(state.lane_id),
-                                           self._cap(state.lane_id))
+                return self._arrival_speed(d, (my_t - step.t_ns) / NS_PER_S, at_line, cap,
+                                           soonest_s)
             cannot_stop = stop_speed(d - cfg.stop_margin_m,
                                      cfg.failsafe_decel_mps2) < state.speed_mps
             if cannot_stop and (self._committed or not self._in_failsafe):
@@ -242,22 +255,31 @@ class VehicleAgent:
             self._committed = False
         return self._failsafe_speed(step, state, d, out)
 
-    def _arrival_speed(self, d: float, v: float, to_go_s: float, line_speed: float,
-                       cap: float) -> float:
+    def _report(self, late_ns: int) -> None:
+        """Its late report (Beacon.late_ns): how late it will be at the soonest, 0 when on
+        time. Falling later than a step's worth of it sends a beacon at once, whatever the
+        beacon rate: the ITC re-plans (or keeps the junction clear for) a late vehicle."""
+        late_ns = max(late_ns, 0)
+        if late_ns > self._step_ns >= self._late_ns:
+            self._report_now = True
+        self._late_ns = late_ns
+
+    def _arrival_speed(self, d: float, to_go_s: float, at_line: float, cap: float,
+                       soonest_s: float) -> float:
         """Speed now so as to reach the line at the reserved time, never before it.
 
         An early vehicle glides (kinematics.glide_speed): the constant speed from which
         changing to the line's speed at the last moment (its accel up to the cap, or SUMO's
-        braking for a turn's lower `line_speed`) reaches the line at the reserved time, so
+        braking for a turn's lower speed `at_line`) reaches the line at the reserved time, so
         it crosses at speed without stopping. When that glide would be slower than
         `min_glide_mps` it waits instead: the highest speed from which even full
         acceleration does not reach the line before its time (it slows down, to a halt if
-        need be, then accelerates). A late one goes at the cap.
+        need be, then accelerates). A late one (`soonest_s`, going all out, is no earlier
+        than its time) goes at the cap.
         """
         cfg = self.config
         a, b = self.limits.accel_mps2, self.limits.decel_mps2
-        at_line = line_speed if 0 < line_speed < cap else cap
-        if to_go_s <= time_to_line(d, v, a, cap, at_line, b):
+        if to_go_s <= soonest_s:  # due, or late: all out
             return cap
         glide = glide_speed(d, to_go_s, a, cap, at_line, b, cfg.min_glide_mps)
         if glide is not None:
@@ -372,5 +394,6 @@ class VehicleAgent:
             turn=turn,
             length_m=self.spawn.length_m,
             reservation_rev=res.revision if (res := self.valid_reservation(t_ns)) else -1,
+            late_ns=self._late_ns if res is not None else 0,
         )
 

@@ -59,6 +59,10 @@ class Beacon(Frame, frozen=True, kw_only=True):
     turn: str  # intended movement at the junction: "s", "l", "r", "" if unknown
     length_m: Quantity
     reservation_rev: Integer = -1  # revision of the reservation the vehicle holds (-1: none)
+    # Its late report: how much later than its own time in that reservation it reaches the
+    # stop line even going all out from its state (its own type's limits), ns; 0 when it
+    # can make its time (or holds none). Sent at once when it falls late.
+    late_ns: Integer = 0
 
 
 class Reservation(Frame, frozen=True, kw_only=True):

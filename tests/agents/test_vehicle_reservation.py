@@ -383,3 +383,47 @@ def test_a_vehicle_that_cannot_stop_keeps_its_slot_against_a_later_one() -> None
     far.step(_res(revision=1, arrive_s=5.0), move=False)
     far.step(_res(revision=2, arrive_s=30.0, t_ns=far.t_ns))
     assert far.agent.reservation is not None and far.agent.reservation.revision == 2
+
+
+# -- its late report (Beacon.late_ns) --------------------------------------------------------
+
+def test_on_its_plan_it_reports_itself_on_time_and_held_up_it_reports_how_late() -> None:
+    drive = Drive(_agent(), 80.0, 10.0)
+    res = _res(arrive_s=10.0)
+    drive.step(res)
+    while drive.t_ns < 5 * S:  # gliding to its time
+        drive.step()
+        assert drive.beacon().late_ns == 0
+    drive.v = 0.0  # held to a halt (a car cutting in): even all out it cannot make it
+    drive.step(move=False)
+    soonest_s = kin.time_to_line(drive.d, 0.0, f.CAR.accel_mps2, f.CAR.max_speed_mps,
+                                 f.CAR.max_speed_mps, f.CAR.decel_mps2)
+    late_ns = drive.t_ns - STEP + round(soonest_s * S) - res.arrive_t_ns
+    assert late_ns > 0
+    assert drive.beacon().late_ns == late_ns
+    assert drive.beacon().reservation_rev == res.revision  # late for that reservation
+
+
+def test_without_a_reservation_its_beacons_report_no_lateness() -> None:
+    drive = Drive(_agent(), 30.0, 0.0)
+    for _ in range(10):
+        drive.step()
+        assert drive.beacon().late_ns == 0 and drive.beacon().reservation_rev == -1
+
+
+def test_falling_late_it_beacons_at_once_whatever_its_beacon_rate() -> None:
+    config = VehicleAgentConfig(beacon_hz=2.0)  # a beacon every 5th step
+    agent = VehicleAgent(f.spawn("v1", route=("N_in", "S_out")), config, STEP, 0, JUNCTION,
+                         "reservation")
+    drive = Drive(agent, 80.0, 10.0)
+    drive.step(_res(arrive_s=6.5))
+    for _ in range(6):  # k = 1..6: the beacon of k = 5 only
+        drive.step()
+    assert [k for k, out in enumerate(drive.outs)
+            if any(isinstance(x, Beacon) for x in out.frames)] == [0, 5]
+    drive.v = 0.0  # k = 7: held up, late by seconds
+    out = drive.step(move=False)
+    (beacon,) = [x for x in out.frames if isinstance(x, Beacon)]
+    assert beacon.late_ns > STEP
+    out = drive.step(move=False)  # k = 8: still late, nothing new to say
+    assert not [x for x in out.frames if isinstance(x, Beacon)]
