@@ -85,7 +85,7 @@ class ItcConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     # arrivals`, short seed 1): 99 % of crossings within 0.13 s of their time, followers
     # 0.21 s; 0.2 s serves more on a perfect channel but far less at 20 % loss
     # (docs/vtl-ev.md): the default is the tolerance, as before.
-    window_late_s: NonNegative = 0.5
+    window_late_s: NonNegative = 0.2
     # The fleet's limits (the lowest acceleration, the hardest braking, the top speed) are
     # not set here: the ITC is told them from the vehicle types (kinematics.fleet_limits),
     # and caps the speed by the approaches' limits. A turn's internal lanes are slower

@@ -29,6 +29,10 @@ class Track:
     length_m: float
     is_ev: bool
     reservation_rev: int  # the reservation revision the vehicle says it holds
+    late_ns: int = 0  # how late it says it will be for its time in that one (Beacon.late_ns)
+    # Soonest it can be at the stop line (the planner's limits) from its beacon's state,
+    # when it sent it: no prediction, so a lower bound however old the beacon (-1: unknown).
+    soonest_ns: int = -1
 
 
 @dataclass

@@ -100,6 +100,7 @@ class VtlEvController:
         self._vehicle_rev: dict[str, int] = {}  # newest reservation revision each reports
         self._ended_evs: set[str] = set()
         self._detached: set[tuple[str, str]] = set()  # (vehicle, platoon it was late for)
+        self._by_revision: dict[int, Slot] = {}  # the slots still in the table, by revision
         self._t_now = 0
 
     # -- 1. tracks ------------------------------------------------------------------
@@ -129,8 +130,10 @@ class VtlEvController:
             # The beacon may be old (lost ones since): where it is now, at that speed.
             age_s = max(heard.age_ns(view.t_ns), 0) / NS_PER_S
             dist_m = max(b.dist_to_stop_m - b.speed_mps * age_s, 0.0)
+            soonest_ns = b.send_t_ns + s_to_ns(self._reach_from(b.dist_to_stop_m,
+                                                                b.speed_mps, movement))
             track = Track(vid, b.lane_id, movement, dist_m, b.speed_mps,
-                          b.length_m, heard.is_ev, b.reservation_rev)
+                          b.length_m, heard.is_ev, b.reservation_rev, b.late_ns, soonest_ns)
             (tracks if in_zone else self._far_evs)[vid] = track
         return tracks
 
@@ -259,18 +262,47 @@ class VtlEvController:
     def _reach_s(self, track: Track) -> float:
         """Soonest the vehicle can be at the stop line, from its beacon (planner's limits),
         braking for its movement's lower speed at the line if it turns."""
-        return kin.time_to_line(track.dist_m, track.speed_mps, self._accel,
-                                self._cap, self.table.cap_of(track.movement),
-                                self._brake)
+        return self._reach_from(track.dist_m, track.speed_mps, track.movement)
+
+    def _reach_from(self, dist_m: float, speed_mps: float, movement: int) -> float:
+        return kin.time_to_line(dist_m, speed_mps, self._accel, self._cap,
+                                self.table.cap_of(movement), self._brake)
+
+    def _soonest_ns(self, track: Track, due_ns: int, t_ns: int) -> int:
+        """Soonest the vehicle can be at the stop line, for judging whether it is late.
+
+        From its beacon's state when it sent it (`Track.soonest_ns`), not from the state
+        predicted to now at constant speed: a car accelerating to its time from low speed
+        is not where that prediction puts it, and the prediction made it look late by up
+        to the beacon's age (seen at 20 % loss with `window_late_s` 0.2: on-time cars taken
+        for 0.2 s late, their blocks grown with their low speed, their foes moved, and the
+        moves chained every few seconds). Going all out from that state is the soonest it
+        can arrive, however old the beacon. Its own late report (Beacon.late_ns, for a slot
+        still in the table whose time for it is no later than due_ns: that time plus the
+        lateness) counts when it says later: it knows its own limits."""
+        soonest = track.soonest_ns if track.soonest_ns >= 0 else t_ns + s_to_ns(
+            self._reach_s(track))
+        reported = self._reported_ns(track)
+        if reported is not None and reported[0] <= due_ns:
+            soonest = max(soonest, reported[1])
+        return soonest
+
+    def _reported_ns(self, track: Track) -> tuple[int, int] | None:
+        """(its time, the soonest it says it can be at the line) when the vehicle reports
+        itself late for a slot still in the table; else None."""
+        held = self._by_revision.get(track.reservation_rev)
+        if held is None or track.late_ns <= 0 or track.vehicle_id not in held.members:
+            return None
+        own_ns = held.member_time_ns(track.vehicle_id)
+        return own_ns, own_ns + track.late_ns
 
     def _late(self, track: Track, due_ns: int, t_ns: int,
               tolerance_s: float | None = None) -> bool:
         """The vehicle cannot be at the line within the late tolerance (or `tolerance_s`) of
         its time any more: it is past it, or even full acceleration from its state now
-        would not make it."""
+        would not make it (its late report, or its track: `_soonest_ns`)."""
         tolerance_s = self.cfg.late_tolerance_s if tolerance_s is None else tolerance_s
-        reach = self._reach_s(track)
-        return t_ns + s_to_ns(reach) > due_ns + s_to_ns(tolerance_s)
+        return self._soonest_ns(track, due_ns, t_ns) > due_ns + s_to_ns(tolerance_s)
 
     def _late_and_can_stop(self, track: Track, slot: Slot, t_ns: int) -> bool:
         """The member will miss its own time in the slot, and it can still stop before the
@@ -324,8 +356,11 @@ class VtlEvController:
                         self._late(tr, due_ns, t_ns)
                         and kin.can_stop(tr.dist_m, tr.speed_mps, cfg.plan_decel_mps2)):
                     continue  # on time, or re-planned (_missed, _detach_late_members)
-                reach = self._reach_s(tr)
-                at_line = t_ns + s_to_ns(reach)
+                # Late by what is known for sure (_soonest_ns); the block covers the later
+                # of that and its arrival predicted from its state now (held up, it may be
+                # slower than its beacon says).
+                at_line = max(self._soonest_ns(tr, due_ns, t_ns),
+                              t_ns + s_to_ns(self._reach_s(tr)))
                 slow = min(grown.slow_mps, tr.speed_mps)
                 path_m = self.jmap.movements[slot.movement].length_m + tr.length_m
                 cross_s = kin.time_to_cover(path_m, slow, self._accel,
@@ -345,6 +380,9 @@ class VtlEvController:
         for j, vid in enumerate(platoon.members):
             tr = tracks[vid]
             reach = self._reach_s(tr)
+            reported = self._reported_ns(tr)  # a late vehicle knows its soonest best
+            if reported is not None:
+                reach = max(reach, ns_to_s(reported[1] - t_ns))
             earliest_s = max(earliest_s, reach + cfg.plan_slack_s - j * h)
         start = t_ns + s_to_ns(earliest_s)
         ahead = self.book.lane_predecessor(platoon, tracks)
@@ -538,7 +576,9 @@ class VtlEvController:
             return  # the members cannot wait that long: the slot they have stays
         assert self._revision is not None
         self._revision += 1
-        self.table.grant(platoon.platoon_id, replace(slot, revision=self._revision))
+        granted = replace(slot, revision=self._revision)
+        self.table.grant(platoon.platoon_id, granted)
+        self._by_revision[granted.revision] = granted
 
     # -- 5. announce ----------------------------------------------------------------
     def _announce(self, tracks: dict[str, Track], radio: Radio, xy: tuple[float, float],
@@ -577,6 +617,9 @@ class VtlEvController:
         decision = Decision()
         tracks = self._tracks(view)
         self._tracks_now, self._t_now = tracks, t
+        table = self.table
+        self._by_revision = {s.revision: s for s in (*table.current.values(),
+                                                     *(s for _, s in table.held))}
         ev_arrived = self._update_evs(view, tracks, radio, xy, decision.frames)
         self._detach_late_members(tracks, t)
         frozen = self._frozen(tracks)

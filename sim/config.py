@@ -274,8 +274,10 @@ class RunConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
             data.pop("security")  # nor those without security
         if not self.itc.detection.on:
             data["itc"].pop("detection")  # nor those without misbehaviour detection
-        if self.itc.window_late_s == self.itc.late_tolerance_s:
-            data["itc"].pop("window_late_s")  # nor those whose windows budget the tolerance
+        if self.itc.window_late_s == self.itc.late_tolerance_s or self.controller != "vtl-ev":
+            # nor those whose windows budget the tolerance, nor the other controllers' (it
+            # changes vtl-ev's runs only: theirs keep their names under its new default)
+            data["itc"].pop("window_late_s")
         # A user's files by their content: the same path with other traffic is another run.
         for key in ("net_file", "routes_file"):
             path = data["network"][key]

@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 
 import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
 
 from comms import kinematics as kin
 
@@ -225,3 +227,42 @@ def test_a_short_wait_is_glided_through_a_long_one_is_waited() -> None:
     # Due 40 s later: a glide would be slower than 2 m/s, so it comes to a halt and waits.
     _, _, lowest = _drive_to_line(70.0, 10.0, soonest + 40.0, glide_min=2.0)
     assert lowest == 0.0
+
+
+def _after(v0: float, accel: float, age: float, vmax: float) -> tuple[float, float]:
+    """(distance covered, speed) after `age` s at a constant `accel`, held within [0, vmax]."""
+    bound = vmax if accel > 0 else 0.0
+    t_bound = (bound - v0) / accel if accel != 0 else math.inf
+    if age <= t_bound:
+        return v0 * age + 0.5 * accel * age * age, v0 + accel * age
+    return v0 * t_bound + 0.5 * accel * t_bound**2 + bound * (age - t_bound), bound
+
+
+@settings(max_examples=300, deadline=None)
+@given(d=st.floats(20.0, 200.0), v0=st.floats(0.0, VMAX), age=st.floats(0.0, 1.0),
+       accel=st.floats(-4.5, A))
+def test_the_soonest_arrival_from_an_old_beacons_state_is_a_lower_bound(
+        d: float, v0: float, age: float, accel: float) -> None:
+    """However the vehicle drove since its beacon (any acceleration it can do), it cannot be
+    at the line sooner than going all out from the beacon's state would have brought it:
+    so judging lateness from that state never takes an on-time vehicle for a late one."""
+    covered, v = _after(v0, accel, age, VMAX)
+    assume(covered < d)
+    from_beacon = kin.time_to_cover(d, v0, A, VMAX)
+    from_now = age + kin.time_to_cover(d - covered, v, A, VMAX)
+    assert from_beacon <= from_now + 1e-9
+
+
+@settings(max_examples=300, deadline=None)
+@given(d=st.floats(20.0, 200.0), v0=st.floats(0.0, VMAX - 0.5), age=st.floats(0.05, 1.0))
+def test_going_all_out_it_stays_as_late_and_the_constant_speed_prediction_says_later(
+        d: float, v0: float, age: float) -> None:
+    """A vehicle going all out (late, or on its last stretch to its time) keeps its soonest
+    arrival: its late report holds however old the beacon. Predicted to now at the beacon's
+    speed, it looks later than it is, by up to the beacon's age."""
+    covered, v = _after(v0, A, age, VMAX)
+    assume(covered < d)
+    soonest = kin.time_to_cover(d, v0, A, VMAX)
+    assert age + kin.time_to_cover(d - covered, v, A, VMAX) == pytest.approx(soonest, abs=1e-6)
+    predicted = age + kin.time_to_cover(d - v0 * age, v0, A, VMAX)
+    assert soonest < predicted <= soonest + age + 1e-9

@@ -53,6 +53,7 @@ class Car:
     seq: int = 0
     lane: int = 0  # index on its edge: the test map's movements all start from lane 0
     drives: bool = False  # with a reservation, it drives the never-early law to its time
+    late_ns: int = 0  # its late report (Beacon.late_ns)
 
     def move(self, t_ns: int) -> None:
         r = self.held
@@ -72,7 +73,7 @@ class Car:
                         lane_id=f"{self.edge}_{self.lane}",
                         dist_to_stop_m=self.dist if self.dist >= 0 else -1.0,
                         speed_mps=self.speed, next_edge_id=self.to,
-                        reservation_rev=self.rev)
+                        reservation_rev=self.rev, late_ns=self.late_ns)
 
 
 class Junction:
@@ -298,7 +299,7 @@ def test_a_joiner_at_the_merge_gap_gets_a_reachable_member_time() -> None:
     a headway after a's, must not be before it can physically reach the line. (a waits
     for a foe first, so that its slot has room for b: see the test below.)"""
     junction = Junction(Car("a", "N_in", "S_out", 60.0, VMAX),
-                        Car("f", "W_in", "E_out", 20.0, VMAX))
+                        Car("f", "W_in", "E_out", 25.0, VMAX))
     junction.run(5)
     junction.add(Car("b", "N_in", "S_out", 83.0, VMAX))
     junction.run(3)
@@ -636,11 +637,16 @@ def test_a_platoon_holding_a_slot_takes_a_joiner_only_if_the_slot_can_take_it() 
     assert "a" not in junction.latest("c").dest  # c has a platoon and a slot of its own
 
 
-def test_a_platoon_moved_out_of_a_waiting_ev_paths_way_is_moved_once() -> None:
+@pytest.mark.parametrize(("window_late_s", "moves"), [(0.5, 1), (0.2, 4)])
+def test_a_platoon_moved_out_of_a_waiting_ev_paths_way_is_moved_once(
+        window_late_s: float, moves: int) -> None:
     """The EV's lane is led by a stopped car: its ideal slides with the clock. The foe
-    moved out of its way is moved past it once, and the lane gets its ideal."""
+    moved out of its way is moved past it once, and the lane gets its ideal. With the
+    windows' late budget at 0.2 s (the default) the foe sits closer to the ideal and the
+    slide reaches it 3 more times (0.1 s later each) before the lane's leader, which in
+    this test never moves, is re-planned: a known cost, see docs/vtl-ev.md."""
     f1 = Car("f1", "W_in", "E_out", 70.0, VMAX)
-    junction = Junction(f1)
+    junction = Junction(f1, cfg=msgspec.structs.replace(CFG, window_late_s=window_late_s))
     junction.step()
     junction.add(Car("a", "N_in", "S_out", 15.0, 0.0))  # stopped: waits for its slot
     junction.step()
@@ -648,8 +654,11 @@ def test_a_platoon_moved_out_of_a_waiting_ev_paths_way_is_moved_once() -> None:
     assert before.arrive_t_ns >= junction.latest("f1").clear_t_ns  # behind the foe
     junction.add(Car("x9", "N_in", "S_out", 60.0, 0.0, station="ev"))
     junction.run(20)
-    moved = {r.revision for r in junction.reservations() if "f1" in r.dest}
-    assert len(moved) == 2  # its first slot, then one move out of the EV's way
+    moved = sorted({r.revision for r in junction.reservations() if "f1" in r.dest})
+    assert len(moved) == 1 + moves  # its first slot, then the moves out of the EV's way
+    first_move = [r for r in junction.reservations() if r.revision == moved[1]][0]
+    # Any later moves are small: the slide of a second at most.
+    assert junction.latest("f1").arrive_t_ns - first_move.arrive_t_ns <= _ns(1.0)
     now = junction.latest("a")
     assert now.arrive_t_ns < before.arrive_t_ns  # the EV's lane goes first
     _check_reachable(junction)
@@ -747,10 +756,66 @@ def test_the_windows_late_budget_cannot_exceed_the_tolerance() -> None:
         ItcConfig(window_late_s=0.6)
     tight = Junction(Car("a", "N_in", "S_out", 60.0, VMAX),
                      cfg=msgspec.structs.replace(CFG, window_late_s=0.2))
-    loose = Junction(Car("a", "N_in", "S_out", 60.0, VMAX))
+    loose = Junction(Car("a", "N_in", "S_out", 60.0, VMAX),
+                     cfg=msgspec.structs.replace(CFG, window_late_s=CFG.late_tolerance_s))
     tight.step()
     loose.step()
     # The same slot, cleared 0.3 s sooner: what its windows budget for lateness.
     t, lo = tight.latest("a"), loose.latest("a")
     assert t.arrive_t_ns == lo.arrive_t_ns
     assert lo.clear_t_ns - t.clear_t_ns == _ns(0.3)
+
+
+# -- lateness: judged from the beacon's state when sent, and the vehicle's late report ------
+
+def test_a_car_going_all_out_to_its_time_is_not_taken_for_late_from_old_beacons() -> None:
+    """Predicted to now at its beacon's speed, a car accelerating from a halt to its time
+    looks late by up to the beacon's age; with a window budget of 0.2 s and beacons 0.3 s
+    old (lost ones), its block was grown and its foes moved (a chain of moves at 20 % loss).
+    From the beacon's own state it is on time, as it is."""
+    cfg = msgspec.structs.replace(CFG, window_late_s=0.2)
+    a = Car("a", "N_in", "S_out", 30.0, 0.0, drives=True)
+    junction = Junction(a, cfg=cfg)
+    junction.step()
+    (pid,) = junction.ctrl.table.current
+    granted = junction.ctrl.table.current[pid]
+    while a.dist >= 0:
+        a.heard = junction.k % 3 == 0  # two beacons of three lost: 0.2-0.3 s old
+        junction.step()
+        assert junction.ctrl.table.current.get(pid, granted) == granted
+    assert junction.latest("a").revision == granted.revision  # never re-planned either
+    own_s = granted.arrive_ns / S
+    assert junction.t_ns / S - DT <= own_s + cfg.window_late_s  # it was on time
+
+
+def test_a_leader_that_reports_itself_late_is_replanned_at_once() -> None:
+    a = Car("a", "N_in", "S_out", 120.0, VMAX)
+    junction = Junction(a)
+    junction.step()
+    first = junction.latest("a")
+    junction.run(5)
+    assert junction.latest("a") == first  # on time, by its state and by its word
+    a.late_ns = _ns(2.0)  # it says it will be 2 s late (its state does not show it yet)
+    junction.step()
+    again = junction.latest("a")
+    assert again.revision > first.revision
+    assert again.arrive_t_ns >= first.arrive_t_ns + _ns(2.0 - CFG.late_tolerance_s)
+    assert kin.can_stop(a.dist, a.speed, CFG.plan_decel_mps2)
+
+
+def test_a_late_report_for_an_older_slot_counts_only_against_later_times() -> None:
+    """A report is of the reservation the vehicle holds: its time there plus the lateness
+    is when it can be at the line at the soonest; a report of 0 never hides what its state
+    shows."""
+    a = Car("a", "N_in", "S_out", 40.0, 10.0)
+    junction = Junction(a)
+    junction.step()
+    junction.step()
+    a.speed = 0.0  # held up: from its state it is late, whatever it says
+    a.late_ns = 0
+    first = junction.latest("a")
+    for _ in range(20):
+        junction.step()
+        if junction.latest("a").revision != first.revision:
+            break
+    assert junction.latest("a").arrive_t_ns > first.arrive_t_ns

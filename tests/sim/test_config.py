@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 import json
 
+import msgspec
 import pytest
 
 from comms.kinematics import VehicleLimits
@@ -133,7 +134,18 @@ def test_the_bus_options_do_not_name_the_run() -> None:
 
 
 def test_a_window_budget_at_the_tolerance_leaves_the_run_name_alone() -> None:
+    """vtl-ev's runs with the windows budgeting the tolerance (0.5 s, the default before)
+    keep the names they had; the default, 0.2 s, names vtl-ev's runs anew, and no other
+    controller's (it changes nothing there)."""
     default = resolve_config(sets=['controller="vtl-ev"'])
-    same = resolve_config(sets=['controller="vtl-ev"', "itc.window_late_s=0.5"])
+    old = resolve_config(sets=['controller="vtl-ev"', "itc.window_late_s=0.5"])
     tight = resolve_config(sets=['controller="vtl-ev"', "itc.window_late_s=0.2"])
-    assert same.digest() == default.digest() != tight.digest()
+    assert default.digest() == tight.digest() != old.digest()
+    before = msgspec.structs.replace(old, itc=msgspec.structs.replace(
+        old.itc, window_late_s=old.itc.late_tolerance_s))
+    assert old.digest() == before.digest()
+    for controller in ("fixed", "actuated", "etlsa", "vtl-pic"):
+        plain = resolve_config(sets=[f'controller="{controller}"'])
+        at_tolerance = resolve_config(sets=[f'controller="{controller}"',
+                                            "itc.window_late_s=0.5"])
+        assert plain.digest() == at_tolerance.digest()
