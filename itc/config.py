@@ -81,10 +81,9 @@ class ItcConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     # How late a member is budgeted to be in the table's windows of its conflict zones and
     # its slot's clear time (at most late_tolerance_s). A member that will be later than
     # this and is not re-planned for it (still within the tolerance, or unable to stop)
-    # has its platoon's block grown to cover its real arrival. Measured (`vtl replay
-    # arrivals`, short seed 1): 99 % of crossings within 0.13 s of their time, followers
-    # 0.21 s; 0.2 s serves more on a perfect channel but far less at 20 % loss
-    # (docs/vtl-ev.md): the default is the tolerance, as before.
+    # has its platoon's block grown to cover its real arrival (its late report, or its
+    # beacon's state). Two steps: measured (`vtl replay arrivals`, short seed 1), 99 % of
+    # crossings within 0.13 s of their time (docs/vtl-ev.md; it was 0.5 s, the tolerance).
     window_late_s: NonNegative = 0.2
     # The fleet's limits (the lowest acceleration, the hardest braking, the top speed) are
     # not set here: the ITC is told them from the vehicle types (kinematics.fleet_limits),
