@@ -149,7 +149,15 @@ def test_the_bus_options_do_not_name_the_run() -> None:
 
 
 def test_a_window_budget_at_the_tolerance_leaves_the_run_name_alone() -> None:
+    """vtl-ev's runs with the windows budgeting the tolerance (0.5 s, the default) keep the
+    names they had; a tighter budget (0.2 s, two steps) names vtl-ev's runs anew, and no
+    other controller's (it changes nothing there)."""
     default = resolve_config(sets=['controller="vtl-ev"'])
     same = resolve_config(sets=['controller="vtl-ev"', "itc.window_late_s=0.5"])
     tight = resolve_config(sets=['controller="vtl-ev"', "itc.window_late_s=0.2"])
     assert same.digest() == default.digest() != tight.digest()
+    for controller in ("fixed", "actuated", "etlsa", "vtl-pic"):
+        plain = resolve_config(sets=[f'controller="{controller}"'])
+        at_two_steps = resolve_config(sets=[f'controller="{controller}"',
+                                            "itc.window_late_s=0.2"])
+        assert plain.digest() == at_two_steps.digest()
