@@ -19,7 +19,7 @@ from agents.heard_lights import HeardLights, is_newer
 from agents.junction import Crossing, JunctionKnowledge
 from agents.virtual_light import VtlPicConfig
 from comms.agent import StepInput, StepOutput
-from comms.frames import Beacon, Frame, Reservation, SignalState, StationType
+from comms.frames import LATE_REPORT_MAX_NS, Beacon, Frame, Reservation, SignalState, StationType
 from comms.kinematics import (
     glide_speed,
     latest_arrival,
@@ -259,7 +259,7 @@ class VehicleAgent:
         """Its late report (Beacon.late_ns): how late it will be at the soonest, 0 when on
         time. Falling later than a step's worth of it sends a beacon at once, whatever the
         beacon rate: the ITC re-plans (or keeps the junction clear for) a late vehicle."""
-        late_ns = max(late_ns, 0)
+        late_ns = min(max(late_ns, 0), LATE_REPORT_MAX_NS)  # a hostile slot's times too
         if late_ns > self._step_ns >= self._late_ns:
             self._report_now = True
         self._late_ns = late_ns

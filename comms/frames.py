@@ -61,8 +61,13 @@ class Beacon(Frame, frozen=True, kw_only=True):
     reservation_rev: Integer = -1  # revision of the reservation the vehicle holds (-1: none)
     # Its late report: how much later than its own time in that reservation it reaches the
     # stop line even going all out from its state (its own type's limits), ns; 0 when it
-    # can make its time (or holds none). Sent at once when it falls late.
+    # can make its time (or holds none). Sent at once when it falls late. At most
+    # LATE_REPORT_MAX_NS: a vehicle later than that says so; a report beyond it is no
+    # vehicle's (a broken or lying radio) and is not taken (itc/vtl_ev.py).
     late_ns: Integer = 0
+
+
+LATE_REPORT_MAX_NS = 120 * 1_000_000_000  # Beacon.late_ns: two minutes, seconds at most in fact
 
 
 class Reservation(Frame, frozen=True, kw_only=True):

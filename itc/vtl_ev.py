@@ -24,7 +24,7 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 from comms import kinematics as kin
-from comms.frames import EvAck, Frame, Reservation
+from comms.frames import LATE_REPORT_MAX_NS, EvAck, Frame, Reservation
 from comms.junction_map import JunctionMap
 from comms.kinematics import VehicleLimits
 from comms.radio import Radio
@@ -291,7 +291,11 @@ class VtlEvController:
         """(its time, the soonest it says it can be at the line) when the vehicle reports
         itself late for a slot still in the table; else None."""
         held = self._by_revision.get(track.reservation_rev)
-        if held is None or track.late_ns <= 0 or track.vehicle_id not in held.members:
+        if (held is None or track.late_ns <= 0 or track.late_ns > LATE_REPORT_MAX_NS
+                or track.vehicle_id not in held.members):
+            # A report beyond any vehicle's lateness (one stopped at the line is late by
+            # seconds) is a broken or lying radio's: it is judged by its state (the fuzzing
+            # found one near 2^62 ns that made a slot whose times left the frames' domain).
             return None
         own_ns = held.member_time_ns(track.vehicle_id)
         return own_ns, own_ns + track.late_ns

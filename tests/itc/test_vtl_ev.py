@@ -803,6 +803,18 @@ def test_a_leader_that_reports_itself_late_is_replanned_at_once() -> None:
     assert kin.can_stop(a.dist, a.speed, CFG.plan_decel_mps2)
 
 
+def test_a_late_report_beyond_any_vehicles_lateness_is_not_taken() -> None:
+    """A radio that says a car will be decades late (the fuzzing's 2^62 ns) does not move
+    its slot out of the frames' domain: the report is not taken, its state is."""
+    a = Car("a", "N_in", "S_out", 120.0, VMAX)
+    junction = Junction(a)
+    junction.step()
+    first = junction.latest("a")
+    a.late_ns = 2**62
+    junction.run(5)
+    assert junction.latest("a") == first  # on time by its state, the report not taken
+
+
 def test_a_late_report_for_an_older_slot_counts_only_against_later_times() -> None:
     """A report is of the reservation the vehicle holds: its time there plus the lateness
     is when it can be at the line at the soonest; a report of 0 never hides what its state
