@@ -23,8 +23,13 @@ def _reads_short_runs(item: pytest.Item) -> bool:
 # pytest-xdist's groups (`make test`: -n 2 --dist loadgroup): a file's tests go to one
 # worker (its module's runs are made once), the Ray sweeps' files to one worker (one
 # local Ray instance at a time, and the mini sweep of test_sweep.py made once for them and
-# test_report.py), the readers of the `short` runs to one worker, last.
+# test_report.py), the readers of the `short` runs to one worker, last. test_sweep_ray_alone.py
+# first of all (its Ray instances before test_sweep_ray.py's module one): after that one,
+# in the same xdist worker, its interrupted sweep's cancelled task was not ended within
+# 120 s (alone, or first, it is; and a group of its own would run a second Ray instance
+# beside that one, which `--ray-address auto` then finds).
 SWEEP_FILES = ("test_sweep.py", "test_report.py", "test_sweep_ray.py", "test_sweep_ray_alone.py")
+FIRST_FILES = ("test_sweep_ray_alone.py",)
 SHORT_GROUP = "short-runs"
 
 
@@ -38,8 +43,10 @@ def _group(item: pytest.Item) -> str:
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     """The tests that read the sweep of `short` runs last (in their order), so that the
-    sweep has the whole session to run in; each test in its xdist group."""
-    items.sort(key=_reads_short_runs)  # stable: the others keep their order
+    sweep has the whole session to run in, FIRST_FILES first; each test in its xdist
+    group."""
+    # stable: the others keep their order
+    items.sort(key=lambda item: (_reads_short_runs(item), item.path.name not in FIRST_FILES))
     for item in items:
         item.add_marker(pytest.mark.xdist_group(_group(item)))
 
