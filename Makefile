@@ -23,8 +23,13 @@ lint: $(STAMP)
 
 # Two pytest-xdist workers, a test file to a worker (tests/conftest.py's groups), in the
 # order collected: the readers of the background sweep of `short` runs last.
+# The interrupt of a Ray sweep runs in a pytest process of its own, after: in an xdist
+# worker that has run other tests first, its cancelled Ray task was not ended within 120 s
+# (every time; alone, in one process or under -n 1 it passes; cause not found).
 test: lint
-	$(BIN)/pytest -n 2 --dist loadgroup --no-loadscope-reorder
+	$(BIN)/pytest -n 2 --dist loadgroup --no-loadscope-reorder \
+		--ignore=tests/sim/test_sweep_ray_alone.py
+	$(BIN)/pytest tests/sim/test_sweep_ray_alone.py
 
 bench: $(STAMP)
 	$(BIN)/vtl bench

@@ -23,11 +23,9 @@ def _reads_short_runs(item: pytest.Item) -> bool:
 # pytest-xdist's groups (`make test`: -n 2 --dist loadgroup): a file's tests go to one
 # worker (its module's runs are made once), the Ray sweeps' files to one worker (one
 # local Ray instance at a time, and the mini sweep of test_sweep.py made once for them and
-# test_report.py), the readers of the `short` runs to one worker, last. test_sweep_ray_alone.py
-# first of all (its Ray instances before test_sweep_ray.py's module one): after that one,
-# in the same xdist worker, its interrupted sweep's cancelled task was not ended within
-# 120 s (alone, or first, it is; and a group of its own would run a second Ray instance
-# beside that one, which `--ray-address auto` then finds).
+# test_report.py), the readers of the `short` runs to one worker, last.
+# test_sweep_ray_alone.py runs in a pytest process of its own (`make test`, the Makefile
+# says why); in one process, it runs first.
 SWEEP_FILES = ("test_sweep.py", "test_report.py", "test_sweep_ray.py", "test_sweep_ray_alone.py")
 FIRST_FILES = ("test_sweep_ray_alone.py",)
 SHORT_GROUP = "short-runs"
