@@ -23,14 +23,8 @@ lint: $(STAMP)
 
 # Two pytest-xdist workers, a test file to a worker (tests/conftest.py's groups), in the
 # order collected: the readers of the background sweep of `short` runs last.
-# The interrupt of a Ray sweep runs first, in a pytest process of its own: in an xdist
-# worker that had run other tests, and in a process of its own right after the rest of
-# the suite, its cancelled Ray task was not ended within 120 s (every time in a fresh
-# clone); alone on a machine at rest it passes (cause not found: docs/experiments.md).
 test: lint
-	$(BIN)/pytest tests/sim/test_sweep_ray_alone.py
-	$(BIN)/pytest -n 2 --dist loadgroup --no-loadscope-reorder \
-		--ignore=tests/sim/test_sweep_ray_alone.py
+	$(BIN)/pytest -n 2 --dist loadgroup --no-loadscope-reorder
 
 bench: $(STAMP)
 	$(BIN)/vtl bench

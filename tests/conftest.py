@@ -24,10 +24,7 @@ def _reads_short_runs(item: pytest.Item) -> bool:
 # worker (its module's runs are made once), the Ray sweeps' files to one worker (one
 # local Ray instance at a time, and the mini sweep of test_sweep.py made once for them and
 # test_report.py), the readers of the `short` runs to one worker, last.
-# test_sweep_ray_alone.py runs in a pytest process of its own (`make test`, the Makefile
-# says why); in one process, it runs first.
 SWEEP_FILES = ("test_sweep.py", "test_report.py", "test_sweep_ray.py", "test_sweep_ray_alone.py")
-FIRST_FILES = ("test_sweep_ray_alone.py",)
 SHORT_GROUP = "short-runs"
 
 
@@ -41,10 +38,8 @@ def _group(item: pytest.Item) -> str:
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     """The tests that read the sweep of `short` runs last (in their order), so that the
-    sweep has the whole session to run in, FIRST_FILES first; each test in its xdist
-    group."""
-    # stable: the others keep their order
-    items.sort(key=lambda item: (_reads_short_runs(item), item.path.name not in FIRST_FILES))
+    sweep has the whole session to run in; each test in its xdist group."""
+    items.sort(key=_reads_short_runs)  # stable: the others keep their order
     for item in items:
         item.add_marker(pytest.mark.xdist_group(_group(item)))
 

@@ -11,6 +11,8 @@ and have vtl installed in the Python its Ray workers run.
 from __future__ import annotations
 
 import logging
+import signal
+import threading
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -67,6 +69,20 @@ def make_run(run: PlannedRun, out_dir: Path, command: Sequence[str] | None) -> R
         executor.shutdown(wait=True)
 
 
+def _hear_interrupts() -> None:
+    """SIGINT heard in this process, so that the local Ray instance's processes hear it.
+
+    Ray cancels a running task by interrupting its worker (SIGINT, as KeyboardInterrupt).
+    A process started where SIGINT is ignored (a sweep started with `&` or `nohup` from
+    a script: the shell ignores SIGINT for it) passes that on to every process it starts,
+    and there a cancel does nothing: an interrupted sweep's running tasks went on to the
+    end of its wait (found by the suite run in the background). A handler of this
+    process's own is reset for its children at exec, so they hear SIGINT again."""
+    if (threading.current_thread() is threading.main_thread()
+            and signal.getsignal(signal.SIGINT) == signal.SIG_IGN):
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
 def _connect(address: str | None, workers: int | None) -> tuple[int, bool]:
     """Start a local Ray instance (no address) or join a cluster: the runs at a time, and
     whether this connected (and so disconnects at the end). No address in a process that
@@ -80,6 +96,7 @@ def _connect(address: str | None, workers: int | None) -> tuple[int, bool]:
     quiet: dict[str, Any] = {"log_to_driver": False, "logging_level": logging.ERROR}
     if address is None:
         n_cpus = max(1, workers or default_workers())
+        _hear_interrupts()
         ray.init(address="local", num_cpus=n_cpus, include_dashboard=False, **quiet)
         return n_cpus, True
     try:

@@ -6,6 +6,7 @@ of their own, run when that one's instance is down.)
 
 from __future__ import annotations
 
+import subprocess
 import sys
 from pathlib import Path
 from typing import Any
@@ -119,3 +120,13 @@ def test_cli_ray_backend_without_ray_says_how_to_install_it(
     assert code == 2 and len(err.strip().splitlines()) == 1, err
     assert "pip install 'vtl[cluster]'" in err
     assert not out.exists()
+
+
+def test_a_sweep_started_where_sigint_is_ignored_hears_it_for_its_ray_instance() -> None:
+    """A job started with & from a script ignores SIGINT, and so would every Ray process
+    it starts, where a cancel (an interrupt) then does nothing."""
+    code = ("import signal; signal.signal(signal.SIGINT, signal.SIG_IGN)\n"
+            "from sim.studies.sweep_ray import _hear_interrupts\n"
+            "_hear_interrupts()\n"
+            "assert signal.getsignal(signal.SIGINT) is signal.default_int_handler\n")
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
