@@ -175,10 +175,8 @@ def judge(claim: Claim, results: pd.DataFrame, runs: pd.DataFrame | None = None)
         subject = table[claim.subject]
         if claim.bound is not None:
             ours = interval(subject.tolist())
-            upper = ours.mean + (0.0 if math.isnan(ours.half) else ours.half)
-            lower = ours.mean - (0.0 if math.isnan(ours.half) else ours.half)
-            outcome = (UNCLEAR if ours.n < 2 else HOLDS if upper < claim.bound
-                       else FAILS if lower >= claim.bound else UNCLEAR)
+            outcome = (UNCLEAR if ours.n < 2 else HOLDS if ours.mean + ours.half < claim.bound
+                       else FAILS if ours.mean - ours.half >= claim.bound else UNCLEAR)
             checks.append(Check(level, None, ours, Interval(claim.bound, math.nan, 0), ours,
                                 outcome))
             continue
@@ -219,15 +217,13 @@ def _figure(verdict: Verdict) -> str:
     name = CONTROLLER_NAMES.get(claim.subject, claim.subject)
     if not verdict.checks:
         return "-"
-    whole = [c for c in verdict.checks if c.level == WHOLE]
-    shown = whole[:1] if whole else verdict.checks[:1]
-    check = shown[0]
-    where = "" if check.level == WHOLE else f" at {check.level} pcu/lane/h"
-    text = f"{name}{where}: {check.subject.text(claim.unit)}"
     if claim.bound is not None:
         levels = ", ".join(f"{c.level}: {c.subject.text(claim.unit)}" for c in verdict.checks)
         return f"{name}: {levels} (bound {claim.bound:g} {claim.unit})"
-    rivals = [c for c in (whole or verdict.checks) if c.level == check.level]
+    whole = [c for c in verdict.checks if c.level == WHOLE]
+    check = (whole or verdict.checks)[0]  # the whole run's, else the first level's
+    where = "" if check.level == WHOLE else f" at {check.level} pcu/lane/h"
+    rivals = [c for c in verdict.checks if c.level == check.level]
     others = ", ".join(f"{CONTROLLER_NAMES.get(c.rival or '', c.rival)} "
                        f"{c.other.text(claim.unit)}" for c in rivals)
-    return f"{text}; {others}"
+    return f"{name}{where}: {check.subject.text(claim.unit)}; {others}"
