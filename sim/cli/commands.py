@@ -378,6 +378,11 @@ def _add_sweep_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--ray-address", metavar="ADDR",
                    help="with --backend ray: the cluster to join (default: start a local "
                         "Ray instance)")
+    p.add_argument("--only", action="append", default=[], metavar="KEY=VALUE[,VALUE]",
+                   help="make only the runs with these values of a grid axis (or of "
+                        "`case`, a case's name), e.g. --only seed=1 --only "
+                        "controller=vtl-pic; repeat for several axes. The results still "
+                        "hold every finished run of the sweep")
     p.add_argument("--list", action="store_true",
                    help="print the runs (done or to do) and exit without running")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress")
@@ -661,17 +666,20 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         ProgressDisplay,
         finished_summary,
         load_sweep,
+        parse_only,
         plan,
         run_sweep,
+        select,
         select_backend,
     )
 
     select_backend(args.backend, args.ray_address)  # a wrong name or no Ray: one line
     spec = load_sweep(args.file)
     runs = plan(spec)  # every combination is checked before anything runs
+    only = parse_only(args.only, spec)
     out = args.out if args.out is not None else Path("runs") / spec.name
     if args.list:
-        for run in runs:
+        for run in select(runs, only):
             done = finished_summary(out, run) is not None
             print(f"{'done' if done else 'todo'}  {run.name}")
         return 0
@@ -679,15 +687,16 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     display = None if args.quiet else ProgressDisplay(spec.name)
     try:
         result = run_sweep(spec, out, args.workers, display, backend=args.backend,
-                           ray_address=args.ray_address)
+                           ray_address=args.ray_address, only=only)
     finally:
         if display is not None:
             display.close()
     made = sum(o.ok and not o.skipped for o in result.outcomes)
     skipped = sum(o.skipped for o in result.outcomes)
-    print(f"sweep {spec.name}: {len(runs)} runs ({made} made, {skipped} skipped, "
-          f"{len(result.failed)} failed); {len(result.results)} result rows in "
-          f"{out}/results.parquet and results.csv")
+    chosen = f" chosen of {len(runs)}" if only else ""
+    print(f"sweep {spec.name}: {len(result.outcomes)} runs{chosen} ({made} made, "
+          f"{skipped} skipped, {len(result.failed)} failed); {len(result.results)} result "
+          f"rows in {out}/results.parquet and results.csv")
     for outcome in result.failed:
         print(f"vtl: error: run {outcome.run.name} failed: {outcome.error}", file=sys.stderr)
     return 1 if result.failed else 0

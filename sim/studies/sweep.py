@@ -33,7 +33,7 @@ from typing import Any
 
 import pandas as pd
 
-from sim.config import ConfigError, build_config, flatten, set_dotted
+from sim.config import ConfigError, build_config, flatten, parse_value, set_dotted
 from sim.provenance import UNKNOWN, source_commit
 from sim.studies.runs import (
     LOG_DIR,
@@ -206,6 +206,45 @@ def plan(spec: SweepSpec) -> list[PlannedRun]:
     return runs
 
 
+def parse_only(texts: Sequence[str], spec: SweepSpec) -> dict[str, tuple[Any, ...]]:
+    """`--only KEY=VALUE[,VALUE...]` choices: each key a grid axis of the sweep (or `case`,
+    a case's name), each value one of that axis's; a one-line SweepError otherwise."""
+    axes: dict[str, tuple[Any, ...]] = dict(spec.grid)
+    if spec.cases:
+        axes["case"] = tuple(case.name for case in spec.cases)
+    chosen: dict[str, tuple[Any, ...]] = {}
+    for text in texts:
+        key, sep, values_text = text.partition("=")
+        key = key.strip()
+        if not sep or not key or not values_text.strip():
+            raise SweepError(f"--only {text!r}: expected KEY=VALUE[,VALUE...], e.g. "
+                             "--only seed=1 or --only controller=vtl-ev,fixed")
+        if key not in axes:
+            raise SweepError(f"--only {key}: not a grid axis of {spec.source}; its axes are "
+                             f"{', '.join(axes)}")
+        allowed = axes[key]
+        values = []
+        for item in values_text.split(","):
+            value = item.strip() if key == "case" else parse_value(item.strip())
+            match = [a for a in allowed if json.dumps(a) == json.dumps(value)]
+            if not match:
+                shown = ", ".join(str(a) for a in allowed)
+                raise SweepError(f"--only {key}: {item.strip()!r} is not one of its values "
+                                 f"({shown})")
+            values.append(match[0])
+        chosen[key] = tuple(chosen.get(key, ())) + tuple(values)
+    return chosen
+
+
+def select(runs: Sequence[PlannedRun], only: dict[str, tuple[Any, ...]]) -> list[PlannedRun]:
+    """The planned runs whose grid point (and case) has one of the chosen values of every
+    chosen key: all of them without a choice."""
+    def chosen(run: PlannedRun) -> bool:
+        return all(any(json.dumps(run.point.get(key)) == json.dumps(v) for v in values)
+                   for key, values in only.items())
+    return [run for run in runs if chosen(run)]
+
+
 # -- progress ---------------------------------------------------------------------------
 
 @dataclass
@@ -374,16 +413,19 @@ def run_sweep(
     command: Sequence[str] | None = None,
     backend: str = "local",
     ray_address: str | None = None,
+    only: dict[str, tuple[Any, ...]] | None = None,
 ) -> SweepResult:
-    """Run every planned run not yet done on the backend, then collect the results here."""
+    """Run every planned run not yet done on the backend (of those chosen by `only`, see
+    `select`), then collect the results of every finished run of the plan here."""
     make_runs = select_backend(backend, ray_address)
     runs = plan(spec)
+    chosen = select(runs, only or {})
     out_dir.mkdir(parents=True, exist_ok=True)
-    state = SweepProgress(total=len(runs), workers=max(1, workers or default_workers()))
+    state = SweepProgress(total=len(chosen), workers=max(1, workers or default_workers()))
     outcomes: list[RunOutcome] = []
     todo: list[PlannedRun] = []
     here = source_commit()
-    for run in runs:
+    for run in chosen:
         if (done := finished_summary(out_dir, run)) is not None:
             outcomes.append(RunOutcome(run, True, skipped=True))
             state.made(outcomes[-1])

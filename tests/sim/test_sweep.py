@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import json
+import re
 import sys
 import textwrap
 import time
@@ -26,10 +27,12 @@ from sim.studies.sweep import (
     SweepProgress,
     SweepResult,
     load_sweep,
+    parse_only,
     parse_sweep,
     plan,
     result_rows,
     run_sweep,
+    select,
     write_results,
 )
 
@@ -159,6 +162,51 @@ def test_cli_list_prints_the_runs_without_running(capsys: pytest.CaptureFixture[
     assert not out.exists()
 
 
+def test_only_chooses_runs_by_grid_values_and_case_names(tmp_path: Path) -> None:
+    spec = load_sweep(write(tmp_path, MINI))
+    runs = plan(spec)
+    points = [(r.cfg.controller, r.cfg.seed) for r in select(runs, parse_only(["seed=2"], spec))]
+    assert points == [("fixed", 2), ("vtl-ev", 2)]
+    only = parse_only(["controller=vtl-ev,fixed", "seed=1"], spec)
+    assert [(r.cfg.controller, r.cfg.seed) for r in select(runs, only)] == [
+        ("fixed", 1), ("vtl-ev", 1)]
+    assert select(runs, parse_only(["seed=1", "seed=2"], spec)) == runs
+    assert select(runs, {}) == runs
+    study = parse_sweep({"grid": {"seed": [1]}, "cases": [
+        {"name": "clean"}, {"name": "iid 10 %", "set": {"channel.loss": 0.1}}]}, "s", "s")
+    chosen = select(plan(study), parse_only(["case=iid 10 %"], study))
+    assert [r.cfg.channel.loss for r in chosen] == [0.1]
+
+
+@pytest.mark.parametrize(("text", "says"), [
+    ("seed", "expected KEY=VALUE"),
+    ("seed=", "expected KEY=VALUE"),
+    ("sed=1", "not a grid axis of"),
+    ("seed=3", "'3' is not one of its values (1, 2)"),
+    ("controller=vtl-pic", "is not one of its values (fixed, vtl-ev)"),
+    ("case=clean", "not a grid axis"),  # a sweep without cases has no case axis
+])
+def test_only_with_a_bad_choice_is_one_line(capsys: pytest.CaptureFixture[str],
+                                            tmp_path: Path, text: str, says: str) -> None:
+    spec = load_sweep(write(tmp_path, MINI))
+    with pytest.raises(SweepError, match=re.escape(says)):
+        parse_only([text], spec)
+    out = tmp_path / "out"
+    assert main(["sweep", str(tmp_path / "sweep.toml"), "--out", str(out), "--only", text,
+                 "-q"]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and says in err, err
+    assert not out.exists()
+
+
+def test_cli_list_with_only_prints_the_chosen_runs(capsys: pytest.CaptureFixture[str],
+                                                    tmp_path: Path) -> None:
+    sweep_file = write(tmp_path, MINI)
+    assert main(["sweep", str(sweep_file), "--list", "--only", "controller=vtl-ev"]) == 0
+    names = [line.split()[1] for line in capsys.readouterr().out.splitlines()]
+    assert names == [r.name for r in plan(load_sweep(sweep_file)) if r.cfg.controller == "vtl-ev"]
+
+
 def test_experiment_files_parse() -> None:
     root = Path(__file__).resolve().parents[2] / "experiments"
     paper = load_sweep(root / "paper.toml")
@@ -282,6 +330,18 @@ def test_sweep_run_again_skips_everything(mini: SweepResult,
     assert main(["sweep", str(sweep_file), "--out", str(mini.out_dir), "-q"]) == 0
     assert "4 runs (0 made, 4 skipped, 0 failed); 20 result rows" in capsys.readouterr().out
     assert {p: p.stat().st_mtime_ns for p in (mini.out_dir / LOG_DIR).iterdir()} == logs
+    pd.testing.assert_frame_equal(pd.read_parquet(mini.out_dir / RESULTS_PARQUET), before)
+
+
+@pytest.mark.slow
+def test_a_sweep_of_chosen_runs_still_collects_every_finished_run(
+        mini: SweepResult, capsys: pytest.CaptureFixture[str]) -> None:
+    before = pd.read_parquet(mini.out_dir / RESULTS_PARQUET)
+    sweep_file = write(mini.out_dir.parent, MINI, "only.toml")
+    assert main(["sweep", str(sweep_file), "--out", str(mini.out_dir), "-q",
+                 "--only", "seed=1"]) == 0
+    assert ("2 runs chosen of 4 (0 made, 2 skipped, 0 failed); 20 result rows"
+            in capsys.readouterr().out)
     pd.testing.assert_frame_equal(pd.read_parquet(mini.out_dir / RESULTS_PARQUET), before)
 
 
