@@ -178,15 +178,14 @@ class GilbertElliottTrack:
         self.mean_loss = mean_loss
         self.mean_bad_ns = mean_burst_s * NS_PER_S
         self.mean_good_ns = self.mean_bad_ns * (1.0 - mean_loss) / mean_loss
+        self._cycle_ns = self.mean_bad_ns + self.mean_good_ns  # a good and a bad sojourn
         self._keys = np.zeros(0, dtype=np.uint64)  # sorted
         self._index = np.zeros(0, dtype=np.int64)  # sojourns so far
         self._end_ns = np.zeros(0, dtype=np.float64)  # end of the current sojourn
         self._bad = np.zeros(0, dtype=bool)
 
-    def _add(self, keys: U64) -> None:
-        new = np.setdiff1d(keys, self._keys)
-        if not len(new):
-            return
+    def _add(self, new: U64) -> None:
+        """Start the chains of links new to the track (unique keys, none of them known)."""
         bad = uniform(self.seed, self.purpose, new, np.uint64(0)) < self.mean_loss
         end = self._sojourn(new, np.zeros(len(new), dtype=np.int64), bad)
         keys_all = np.concatenate([self._keys, new])
@@ -205,19 +204,45 @@ class GilbertElliottTrack:
         """The state of each link at its time (times per link must not go back)."""
         if not len(keys):
             return np.zeros(0, dtype=bool)
-        self._add(np.unique(keys))
         pos = np.searchsorted(self._keys, keys)
+        known = self._keys[np.minimum(pos, len(self._keys) - 1)] == keys if len(self._keys) \
+            else np.zeros(len(keys), dtype=bool)
+        if not known.all():
+            self._add(np.unique(keys[~known]))
+            pos = np.searchsorted(self._keys, keys)
         # Advance the links to the latest time asked of each.
         latest = np.full(len(self._keys), -np.inf)
         np.maximum.at(latest, pos, t_ns.astype(np.float64))
         behind = np.flatnonzero(self._end_ns < latest)
-        while len(behind):
-            self._index[behind] += 1
-            self._bad[behind] = ~self._bad[behind]
-            self._end_ns[behind] += self._sojourn(self._keys[behind], self._index[behind],
-                                                  self._bad[behind])
-            behind = behind[self._end_ns[behind] < latest[behind]]
+        # A link seen last step is a sojourn or two behind; a link new to the track starts
+        # at time 0 and may be hundreds behind: each group takes its sojourns in blocks.
+        gap_cycles = (latest[behind] - self._end_ns[behind]) / self._cycle_ns
+        far = gap_cycles > 1.0
+        self._advance(behind[~far], latest, 2)
+        if far.any():
+            self._advance(behind[far], latest, int(2.0 * gap_cycles[far].max()) + 4)
         return self._bad[pos]
+
+    def _advance(self, links: I64, latest: F64, block: int) -> None:
+        """Move the links' chains on, `block` sojourns at a time, until each one's current
+        sojourn ends at or after its latest time: the same states and sums, to the bit, as
+        taking the sojourns one by one (the ends are summed in the same order)."""
+        step = np.arange(1, block + 1)
+        flips = step % 2 == 1  # the state of sojourn index + j: flipped when j is odd
+        while len(links):
+            bad = self._bad[links, None] ^ flips
+            u = uniform(self.seed, self.purpose + 1, self._keys[links, None],
+                        (self._index[links, None] + step).astype(np.uint64))
+            lengths = -np.log1p(-u) * np.where(bad, self.mean_bad_ns, self.mean_good_ns)
+            ends = np.cumsum(np.column_stack([self._end_ns[links], lengths]), axis=1)[:, 1:]
+            reached = ends >= latest[links, None]
+            done = reached.any(axis=1)
+            j = np.where(done, reached.argmax(axis=1), block - 1)
+            rows = np.arange(len(links))
+            self._index[links] += j + 1
+            self._bad[links] = bad[rows, j]
+            self._end_ns[links] = ends[rows, j]
+            links = links[~done]
 
 
 # -- latency ----------------------------------------------------------------------------

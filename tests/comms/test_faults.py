@@ -17,7 +17,7 @@ from comms.faults import (
     in_polygon,
     segment_crossings,
 )
-from comms.keyed_random import id_hash
+from comms.keyed_random import id_hash, uniform
 from comms.units import NS_PER_MS, NS_PER_S
 
 BASE = 10  # the first fault's drop code in these tests
@@ -82,6 +82,38 @@ def test_gilbert_elliott_has_its_mean_loss_and_burst_length_in_simulated_time() 
     again = GilbertElliottTrack(seed=3, purpose=1000, mean_loss=0.2, mean_burst_s=1.0)
     assert np.array_equal(again.bad(links, np.full(100, 50 * NS_PER_S, dtype=np.int64)),
                           looks[500])
+
+
+def _chain_one_by_one(track: GilbertElliottTrack, key: int, t_ns: float) -> bool:
+    """A link's state at t_ns, its sojourns taken one at a time from time 0 (the
+    definition the track's block-wise catch-up must match to the bit)."""
+    keys = np.array([key], dtype=np.uint64)
+    bad = bool(uniform(track.seed, track.purpose, keys, np.uint64(0))[0] < track.mean_loss)
+    index = 0
+    end = float(track._sojourn(keys, np.array([index]), np.array([bad]))[0])
+    while end < t_ns:
+        index, bad = index + 1, not bad
+        end += float(track._sojourn(keys, np.array([index]), np.array([bad]))[0])
+    return bad
+
+
+@pytest.mark.parametrize(("mean_loss", "mean_burst_s"), [(0.2, 1.0), (0.5, 0.05), (0.02, 3.0)])
+def test_gilbert_elliott_catches_up_new_and_seen_links_as_one_sojourn_at_a_time(
+        mean_loss: float, mean_burst_s: float) -> None:
+    """Links first asked about late in the run (hundreds of sojourns behind) and links
+    asked every step give the states of the one-by-one chain, whatever the order."""
+    track = GilbertElliottTrack(seed=5, purpose=77, mean_loss=mean_loss,
+                                mean_burst_s=mean_burst_s)
+    rng = np.random.default_rng(1)
+    links = rng.integers(1, 2**63, 60, dtype=np.uint64)
+    for t_s in (0.05, 0.1, 0.2, 30.0, 30.1, 95.0, 300.0, 300.1):
+        asked = rng.choice(links, 25)  # with repeats, a different set each time
+        t_ns = np.full(len(asked), int(t_s * NS_PER_S), dtype=np.int64)
+        t_ns += rng.integers(0, 1_000_000, len(asked))
+        got = track.bad(asked, t_ns)
+        for key, t, state in zip(asked, t_ns, got, strict=True):
+            latest = t_ns[asked == key].max()  # a link is advanced to its latest time
+            assert state == _chain_one_by_one(track, int(key), float(latest)), (key, t)
 
 
 def test_gilbert_elliott_loses_copies_in_bursts_per_link() -> None:
