@@ -224,7 +224,10 @@ def parse_only(texts: Sequence[str], spec: SweepSpec) -> dict[str, tuple[Any, ..
                              f"{', '.join(axes)}")
         allowed = axes[key]
         values = []
-        for item in values_text.split(","):
+        # A case's name may hold a comma ("burst 20 %, 1 s"): a whole name is one value.
+        items = [values_text] if key == "case" and values_text.strip() in allowed \
+            else values_text.split(",")
+        for item in items:
             value = item.strip() if key == "case" else parse_value(item.strip())
             match = [a for a in allowed if json.dumps(a) == json.dumps(value)]
             if not match:

@@ -173,9 +173,14 @@ def test_only_chooses_runs_by_grid_values_and_case_names(tmp_path: Path) -> None
     assert select(runs, parse_only(["seed=1", "seed=2"], spec)) == runs
     assert select(runs, {}) == runs
     study = parse_sweep({"grid": {"seed": [1]}, "cases": [
-        {"name": "clean"}, {"name": "iid 10 %", "set": {"channel.loss": 0.1}}]}, "s", "s")
+        {"name": "clean"}, {"name": "iid 10 %", "set": {"channel.loss": 0.1}},
+        {"name": "loss 20 %, seen", "set": {"channel.loss": 0.2}}]}, "s", "s")
     chosen = select(plan(study), parse_only(["case=iid 10 %"], study))
     assert [r.cfg.channel.loss for r in chosen] == [0.1]
+    chosen = select(plan(study), parse_only(["case=loss 20 %, seen"], study))  # one name
+    assert [r.cfg.channel.loss for r in chosen] == [0.2]
+    chosen = select(plan(study), parse_only(["case=clean,iid 10 %"], study))
+    assert [r.cfg.channel.loss for r in chosen] == [0.0, 0.1]
 
 
 @pytest.mark.parametrize(("text", "says"), [
