@@ -168,12 +168,16 @@ class BeaconTable:
             keep = r >= 0
             r, which = r[keep], which[keep]
         c = cols[which]
-        # The newest of the step per (car, sender): the last of each group sorted by seq.
-        order = np.lexsort((seq[which], c, r))
-        r, c, which = r[order], c[order], which[order]
-        last = np.ones(len(r), dtype=bool)
-        last[:-1] = (r[1:] != r[:-1]) | (c[1:] != c[:-1])
-        r, c, which = r[last], c[last], which[last]
+        if len(np.unique(cols)) < n:
+            # A sender twice in the step (two beacons, or one copy twice): the newest of
+            # the step per (car, sender), the last of each group sorted by seq. With each
+            # sender once, each (car, sender) is so already: no sort (a busy step's
+            # thousands of copies).
+            order = np.lexsort((seq[which], c, r))
+            r, c, which = r[order], c[order], which[order]
+            last = np.ones(len(r), dtype=bool)
+            last[:-1] = (r[1:] != r[:-1]) | (c[1:] != c[:-1])
+            r, c, which = r[last], c[last], which[last]
         newer = seq[which] > self.seq[r, c]
         r, c, which = r[newer], c[newer], which[newer]
         self.seq[r, c] = seq[which]

@@ -378,11 +378,11 @@ class Medium:
         by_sender = sorted(range(len(frames)), key=lambda i: (frames[i].sender_id, frames[i].seq))
         frame_rank = np.empty(len(frames), dtype=np.int64)
         frame_rank[by_sender] = np.arange(len(frames))
-        receivers, pos = np.unique(serial, return_inverse=True)
+        receivers, pos = _unique_small(serial)
         names = [self._ids[s] for s in receivers.tolist()]
         name_rank = np.empty(len(names), dtype=np.int64)
         name_rank[sorted(range(len(names)), key=names.__getitem__)] = np.arange(len(names))
-        order = np.lexsort((name_rank[pos], frame_rank[frame_i], arrival))
+        order = _order(arrival, frame_rank[frame_i], len(frames), name_rank[pos], len(names))
         frame_i, arrival, pos = frame_i[order], arrival[order], pos[order]
         distance, damage = distance[order], damage[order]
         # Receivers that left since the frame was sent.
@@ -421,6 +421,34 @@ class Medium:
     @property
     def in_flight(self) -> int:
         return sum(len(b.frame_i) for v in self._pending.values() for b in v)
+
+
+def _unique_small(values: IntArray) -> tuple[IntArray, IntArray]:
+    """`np.unique(values, return_inverse=True)` of small non-negative ints (receivers'
+    serials), without a sort of the values: through a table as long as the largest."""
+    if not len(values):
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    present = np.zeros(int(values.max()) + 1, dtype=bool)
+    present[values] = True
+    unique = np.flatnonzero(present)
+    index = np.zeros(len(present), dtype=np.int64)
+    index[unique] = np.arange(len(unique))
+    return unique, index[values]
+
+
+def _order(arrival: IntArray, frame_rank: IntArray, n_frames: int, name_rank: IntArray,
+           n_names: int) -> IntArray:
+    """The copies sorted by (arrival, frame rank, receiver rank), ties in their order:
+    `np.lexsort((name_rank, frame_rank, arrival))`, as one stable sort of one key where
+    the three fit in 63 bits (a step's arrivals lie within a few steps)."""
+    if not len(arrival):
+        return np.zeros(0, dtype=np.int64)
+    first = int(arrival.min())
+    span = int(arrival.max()) - first + 1
+    if span * n_frames * n_names >= 2**63:
+        return np.lexsort((name_rank, frame_rank, arrival))
+    key = ((arrival - first) * n_frames + frame_rank) * n_names + name_rank
+    return np.argsort(key, kind="stable")
 
 
 def _deliveries(frames: list[Frame], frame_i: IntArray, arrival: IntArray,

@@ -94,8 +94,11 @@ def _by_type(frame_type: list[str]) -> list[tuple[str, npt.NDArray[np.bool_] | N
 
 
 def _counts(bins: npt.NDArray[np.int64]) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
-    """The distinct histogram bins and how many of each (to add to a histogram)."""
-    return np.unique(np.clip(bins, 0, _N_BINS - 1), return_counts=True)
+    """The distinct histogram bins and how many of each (to add to a histogram): those
+    of `np.unique(..., return_counts=True)`, counted without a sort."""
+    counts = np.bincount(np.clip(bins, 0, _N_BINS - 1), minlength=0)
+    seen = np.flatnonzero(counts)
+    return seen, counts[seen]
 
 
 class Link:

@@ -1111,9 +1111,14 @@ class Packing:
 
         def topic_codes(local: npt.NDArray[np.int32]) -> I64:
             """The codes of the block's names in the topic's table; names new to it are
-            added in the order they first come, as `_Names.codes` of the names would."""
-            unique, first = np.unique(local, return_index=True)
-            in_order = unique[np.argsort(first)]
+            added in the order they first come, as `_Names.codes` of the names would.
+            (Each name's first copy found through a table as long as the block's names,
+            not by sorting the copies: a busy step's thousands.)"""
+            n = len(local)
+            first = np.full(len(block.names), n, dtype=np.int64)
+            np.minimum.at(first, local, np.arange(n, dtype=np.int64))
+            unique = np.flatnonzero(first < n)
+            in_order = unique[np.argsort(first[unique])]
             table[in_order] = names.codes([block.names[i] for i in in_order.tolist()], new)
             return table[local]
 
