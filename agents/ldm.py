@@ -35,6 +35,13 @@ _GROW = 64  # rows and columns are added this many at a time
 Neighbour = tuple[float, str, str]  # (dist_to_stop_m, vehicle id, approach edge)
 
 
+def _cells(table: npt.NDArray) -> npt.NDArray:
+    """A table's cells as one flat view (writes go to the table itself)."""
+    if not table.flags.c_contiguous:
+        raise ValueError("a beacon table's columns must be C-ordered")
+    return table.reshape(-1)
+
+
 class DictNeighbours:
     """One car's neighbours, fed one beacon at a time."""
 
@@ -178,12 +185,17 @@ class BeaconTable:
             last = np.ones(len(r), dtype=bool)
             last[:-1] = (r[1:] != r[:-1]) | (c[1:] != c[:-1])
             r, c, which = r[last], c[last], which[last]
-        newer = seq[which] > self.seq[r, c]
-        r, c, which = r[newer], c[newer], which[newer]
-        self.seq[r, c] = seq[which]
-        self.send_t_ns[r, c] = send_t[which]
-        self.dist_m[r, c] = dist[which]
-        self.lane[r, c] = lane[which]
+        # The cells by their flat index (views of the C-ordered tables): one index array
+        # for the five reads and writes rather than a pair each.
+        cell = r * self.seq.shape[1] + c
+        flat = [_cells(a) for a in (self.seq, self.send_t_ns, self.dist_m, self.lane)]
+        new_seq = seq[which]
+        newer = new_seq > flat[0][cell]
+        cell, which = cell[newer], which[newer]
+        flat[0][cell] = new_seq[newer]
+        flat[1][cell] = send_t[which]
+        flat[2][cell] = dist[which]
+        flat[3][cell] = lane[which]
 
     def _new_col(self, sender: str) -> int:
         if self._free_cols:
