@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import random
 
+import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from comms.channel import ChannelConfig, ChannelModel, FrameChannelConfig
 from comms.frames import Beacon, EvRequest, Frame, Reservation, SignalState
-from comms.medium import RECEIVER_LEFT, Medium, StepRadioLog
+from comms.medium import RECEIVER_LEFT, Medium, StepRadioLog, _order, _unique_small
 from comms.radio import Radio
 from comms.wire import Deliveries
 from tests import factories as f
@@ -362,3 +365,30 @@ def test_only_members_change_their_listen_sets() -> None:
 
 def _fields(frame: Frame) -> dict[str, object]:
     return {name: getattr(frame, name) for name in frame.__struct_fields__}
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 5), st.integers(0, 3), st.integers(0, 4)),
+                max_size=40),
+       st.sampled_from([1, 10**8, 2**60]))
+def test_copies_are_ordered_as_lexsort_orders_them(rows: list[tuple[int, int, int]],
+                                                   spread_ns: int) -> None:
+    """The one-key sort of a step's copies gives lexsort's order, ties in their order;
+    arrivals too far apart for one key (spread 2**60) take lexsort itself."""
+    arrival = np.array([10**12 + a * spread_ns for a, _, _ in rows], dtype=np.int64)
+    frame = np.array([x for _, x, _ in rows], dtype=np.int64)
+    name = np.array([x for _, _, x in rows], dtype=np.int64)
+    got = _order(arrival, frame, 4, name, 5)
+    assert got.tolist() == np.lexsort((name, frame, arrival)).tolist()
+
+
+@given(st.lists(st.integers(0, 300), min_size=0, max_size=60))
+def test_a_steps_receivers_are_numpys_unique(serials: list[int]) -> None:
+    values = np.array(serials, dtype=np.int64)
+    unique, index = _unique_small(values)
+    if not serials:
+        assert len(unique) == len(index) == 0
+        return
+    want_unique, want_index = np.unique(values, return_inverse=True)
+    assert unique.tolist() == want_unique.tolist()
+    assert index.tolist() == want_index.tolist()

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from logs import records as rec
+from logs.link import _N_BINS, _counts
 from logs.radio_stats import RadioStats, _recorded_distances
 from tests import factories
 from tests.logs import hand_made_run as run
@@ -80,3 +81,13 @@ def test_an_rsu_is_at_the_junction_s_centre() -> None:
     curve = stats.pdr_by_distance()["SignalState"]
     assert curve.total.tolist() == [0, 0, 0, 1]  # 30 m
     assert curve.pdr[3] == pytest.approx(0.0)
+
+
+@pytest.mark.parametrize("bins", [[0], [3, 3, 1, -2, 7, 7, 7], list(range(0, 4000, 7)) * 3])
+def test_latency_bins_are_counted_as_numpys_unique_counts_them(bins: list[int]) -> None:
+    """The live link's histogram counts (bincount) are np.unique's of the clipped bins."""
+    values = np.array(bins, dtype=np.int64)
+    seen, times = _counts(values)
+    want_seen, want_times = np.unique(np.clip(values, 0, _N_BINS - 1), return_counts=True)
+    assert seen.tolist() == want_seen.tolist()
+    assert times.tolist() == want_times.tolist()
