@@ -119,6 +119,16 @@ class Break:
     first_throughput_drop: float | None  # ... with throughput below BREAK_THROUGHPUT x clean
     clean_throughput: float
     worst_min_pet_s: float | None  # the smallest PET over the family's runs
+    seeds: tuple[int, ...] = ()  # the seeds of the family's runs of this controller
+    failsafe_stops: float | None = None  # the most in one run of the family
+
+
+def seeds_text(seeds: Sequence[int]) -> str:
+    """1, 2, 3 as "1-3"; 1, 3 as "1, 3"."""
+    seeds = sorted(seeds)
+    if len(seeds) > 2 and seeds == list(range(seeds[0], seeds[-1] + 1)):
+        return f"{seeds[0]}-{seeds[-1]}"
+    return ", ".join(str(s) for s in seeds)
 
 
 def where_it_breaks(runs: pd.DataFrame) -> list[Break]:
@@ -138,14 +148,20 @@ def where_it_breaks(runs: pd.DataFrame) -> list[Break]:
                     first_drop = float(intensity)
             pets = (group["min_pet_s"].dropna().tolist() if "min_pet_s" in group.columns
                     else [])
+            stops = (group["failsafe_stops"].dropna().tolist()
+                     if "failsafe_stops" in group.columns else [])
+            seeds = tuple(sorted(int(x) for x in group["seed"].dropna().unique())) \
+                if "seed" in group.columns else ()
             out.append(Break(str(controller), str(family), first_collision, first_drop, clean,
-                             min(pets) if pets else None))
+                             min(pets) if pets else None, seeds,
+                             float(max(stops)) if stops else None))
     return out
 
 
 def breaks_markdown(breaks: list[Break]) -> str:
-    head = ["family", "controller", "throughput clean (pcu/lane/h)", "first collisions at",
-            f"throughput < {BREAK_THROUGHPUT:.0%} of clean at", "smallest PET (s)"]
+    head = ["family", "controller", "seeds", "throughput clean (pcu/lane/h)",
+            "first collisions at", f"throughput < {BREAK_THROUGHPUT:.0%} of clean at",
+            "smallest PET (s)", "fail-safe stops (most in a run)"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
 
     def cell(value: float | None, never: str = "never") -> str:
@@ -153,8 +169,9 @@ def breaks_markdown(breaks: list[Break]) -> str:
 
     for b in breaks:
         lines.append("| " + " | ".join([
-            b.family, b.controller, f"{b.clean_throughput:.1f}", cell(b.first_collision),
-            cell(b.first_throughput_drop), cell(b.worst_min_pet_s, "-")]) + " |")
+            b.family, b.controller, seeds_text(b.seeds) or "-", f"{b.clean_throughput:.1f}",
+            cell(b.first_collision), cell(b.first_throughput_drop),
+            cell(b.worst_min_pet_s, "-"), cell(b.failsafe_stops, "-")]) + " |")
     return "\n".join(lines)
 
 
@@ -260,7 +277,8 @@ def study_report(runs: pd.DataFrame, out_dir: Path) -> tuple[list[Path], list[st
             f"Per controller and fault family: the lowest intensity at which a collision "
             f"appears in any seed, and the lowest at which the throughput (mean over seeds) "
             f"falls below {BREAK_THROUGHPUT:.0%} of the clean runs'; the smallest "
-            "post-encroachment time over the family's runs (docs/metrics.md).", "",
+            "post-encroachment time over the family's runs and the most fail-safe stops "
+            "in one of them (docs/metrics.md); the seeds each controller was run on.", "",
             breaks_markdown(breaks), ""]
     if any(c in runs.columns for c in OUTCOME_COLUMNS):
         text += ["## What each attack does", "",

@@ -9,7 +9,14 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from sim.studies.study import STUDY_METRICS, family_table, plot_against, where_it_breaks
+from sim.studies.study import (
+    STUDY_METRICS,
+    breaks_markdown,
+    family_table,
+    plot_against,
+    seeds_text,
+    where_it_breaks,
+)
 from sim.studies.sweep import Case, parse_sweep, plan
 
 
@@ -19,14 +26,15 @@ def _runs() -> pd.DataFrame:
         for controller, breaks_at in (("solid", None), ("fragile", 0.3)):
             rows.append(dict(controller=controller, seed=seed, case_family="clean",
                              case_intensity=0.0, throughput_pcu_ln_h=500.0, collisions=0,
-                             min_pet_s=2.0))
+                             min_pet_s=2.0, failsafe_stops=0))
             for loss in (0.1, 0.3, 0.5):
                 bad = breaks_at is not None and loss >= breaks_at
                 rows.append(dict(controller=controller, seed=seed, case_family="loss",
                                  case_intensity=loss,
                                  throughput_pcu_ln_h=500.0 - (300 if bad else 10 * loss),
                                  collisions=1 if bad and seed == 2 else 0,
-                                 min_pet_s=0.5 if bad else 1.5))
+                                 min_pet_s=0.5 if bad else 1.5,
+                                 failsafe_stops=seed * 10 if bad else 0))
     return pd.DataFrame(rows)
 
 
@@ -43,6 +51,18 @@ def test_where_it_breaks_names_the_first_intensity_of_each_kind() -> None:
     assert breaks["fragile"].first_collision == 0.3  # one seed's collision is enough
     assert breaks["fragile"].first_throughput_drop == 0.3  # 200 < 0.9 x 500
     assert breaks["fragile"].worst_min_pet_s == 0.5 and breaks["solid"].clean_throughput == 500
+    assert breaks["fragile"].failsafe_stops == 30 and breaks["solid"].failsafe_stops == 0
+    assert breaks["solid"].seeds == (1, 2, 3)
+
+
+def test_the_breaks_table_says_which_seeds_each_controller_had() -> None:
+    runs = _runs()
+    runs = runs[(runs["controller"] == "solid") | (runs["seed"] == 1)]  # fragile: seed 1
+    text = breaks_markdown(where_it_breaks(runs))
+    rows = {line.split(" | ")[1]: line.split(" | ") for line in text.splitlines()[2:]}
+    assert rows["solid"][2] == "1-3" and rows["fragile"][2] == "1"
+    assert rows["fragile"][4] == "never"  # seed 2's collision is not in seed 1's runs
+    assert seeds_text([1, 3]) == "1, 3" and seeds_text([2, 3]) == "2, 3"
 
 
 def test_a_metric_is_drawn_against_the_intensity(tmp_path: Path) -> None:
@@ -135,8 +155,8 @@ def test_a_study_of_attacks_reports_what_each_does(tmp_path: Path) -> None:
                          "0 (0)", "0"]
     # the modes split the breaks table's lines too
     breaks = markdown.split("## What each attack does")[0]
-    assert "| fake_ev | vtl-ev (security.mode=signed) | 400.0 | never | never |" in breaks
-    assert "| fake_ev | vtl-ev (security.mode=off) | 400.0 | 1 | 1 |" in breaks
+    assert "| fake_ev | vtl-ev (security.mode=signed) | 1, 2 | 400.0 | never | never |" in breaks
+    assert "| fake_ev | vtl-ev (security.mode=off) | 1, 2 | 400.0 | 1 | 1 |" in breaks
     without = _attack_runs().drop(columns=[c for c in _attack_runs().columns
                                            if c.endswith("_accepted") or c.endswith("_itc")])
     assert "What each attack does" not in "\n".join(study_report(without, tmp_path)[1])
