@@ -12,9 +12,12 @@ are off and how their clocks run.
 
 from __future__ import annotations
 
+import functools
+import time
 from collections import deque
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
+from typing import ParamSpec, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -47,6 +50,9 @@ I64 = npt.NDArray[np.int64]
 U64 = npt.NDArray[np.uint64]
 Mask = npt.NDArray[np.bool_]
 Polyline = Sequence[tuple[float, float]]
+
+P = ParamSpec("P")
+R = TypeVar("R")
 
 _PURPOSE_BASE = 1000  # keyed-random purposes of fault i: _PURPOSE_BASE + 16 * i + sub
 NO_COPY = -1  # dup_arrival_ns of a copy that is not duplicated
@@ -270,6 +276,19 @@ def latency_ms(fault: Latency, u: F64, u2: F64) -> F64:
 
 # -- the engine -------------------------------------------------------------------------
 
+def _timed(method: Callable[P, R]) -> Callable[P, R]:
+    """The engine's time in `method` added to its busy_ns (the engine is never reentered:
+    its public methods do not call each other)."""
+    @functools.wraps(method)
+    def timed(*args: P.args, **kwargs: P.kwargs) -> R:
+        start = time.perf_counter_ns()
+        try:
+            return method(*args, **kwargs)
+        finally:
+            args[0].busy_ns += time.perf_counter_ns() - start  # type: ignore[attr-defined]
+    return timed
+
+
 @dataclass(frozen=True)
 class Transition:
     name: str
@@ -295,6 +314,8 @@ class FaultEngine:
         self._load_window: dict[int, deque[tuple[int, F64]]] = {
             i: deque() for i, f in enumerate(self.faults) if isinstance(f, ChannelLoad)}
         self._active: set[int] = set()
+        self._kinds = frozenset(type(f) for f in self.faults)
+        self.busy_ns = 0  # wall time spent in the engine's public methods (vtl bench)
 
     def _purpose(self, i: int, sub: int = 0) -> int:
         return _PURPOSE_BASE + 16 * i + sub
@@ -309,6 +330,7 @@ class FaultEngine:
         return not self.faults
 
     # -- the channel --------------------------------------------------------------------
+    @_timed
     def observe(self, t_ns: int, tx_xy: F64) -> None:
         """The transmitters of a step (every frame sent): what loads the channel."""
         for i, window in self._load_window.items():
@@ -318,6 +340,7 @@ class FaultEngine:
             while window and window[0][0] <= t_ns - fault.window_ms * NS_PER_MS:
                 window.popleft()
 
+    @_timed
     def apply(self, batch: CopyBatch) -> None:
         """Every fault in profile order on the copies still delivered."""
         for i, fault in enumerate(self.faults):
@@ -417,18 +440,22 @@ class FaultEngine:
     def _agents(self, kinds: tuple[type, ...], t_ns: int, ids: Sequence[str],
                 stations: Sequence[str]) -> dict[int, Mask]:
         """Per active fault of these kinds, which of the agents it targets now."""
-        out = {}
+        out: dict[int, Mask] = {}
+        if not any(issubclass(kind, kinds) for kind in self._kinds):
+            return out  # no fault of these kinds in the profile
         id_arr, st_arr = np.array(ids, dtype=object), np.array(stations, dtype=object)
         for i, fault in enumerate(self.faults):
             if isinstance(fault, kinds) and self._on(fault, np.array([t_ns]))[0]:
                 out[i] = self._node_hit(fault, i, id_arr, st_arr)  # type: ignore[arg-type]
         return out
 
+    @_timed
     def paused(self, t_ns: int, ids: Sequence[str], stations: Sequence[str]) -> set[str]:
         """The agents that do not run now (a road-side unit out)."""
         return {ids[j] for mask in self._agents((RsuOutage,), t_ns, ids, stations).values()
                 for j in np.flatnonzero(mask).tolist()}
 
+    @_timed
     def restarts(self, t_prev_ns: int, t_ns: int, ids: Sequence[str],
                  stations: Sequence[str]) -> set[str]:
         """The agents whose outage with a restart ended in (t_prev, t]: they come back
@@ -443,12 +470,16 @@ class FaultEngine:
                 out |= {ids[j] for j in np.flatnonzero(mask).tolist()}
         return out
 
+    @_timed
     def position_errors(self, k: int, t_ns: int, ids: Sequence[str],
                         stations: Sequence[str]) -> tuple[F64, F64]:
         """Each agent's position fix error (m, east and north) now."""
         ex, ey = np.zeros(len(ids)), np.zeros(len(ids))
+        active = self._agents((Gnss,), t_ns, ids, stations)
+        if not active:
+            return ex, ey
         hashes = np.fromiter((id_hash(v) for v in ids), np.uint64, len(ids))
-        for i, mask in self._agents((Gnss,), t_ns, ids, stations).items():
+        for i, mask in active.items():
             fault = self.faults[i]
             assert isinstance(fault, Gnss)
             if fault.bias_m:
@@ -464,6 +495,7 @@ class FaultEngine:
                 ey[mask] += radius * np.sin(2 * np.pi * u2)
         return ex, ey
 
+    @_timed
     def clock_offsets_ns(self, t_ns: int, ids: Sequence[str],
                          stations: Sequence[str]) -> dict[str, int]:
         out: dict[str, int] = {}
@@ -474,6 +506,7 @@ class FaultEngine:
                 out[ids[j]] = out.get(ids[j], 0) + round(fault.offset_ms * NS_PER_MS)
         return out
 
+    @_timed
     def transitions(self, t_ns: int) -> list[Transition]:
         """The faults that started or ended at or before t_ns since the last call."""
         now = {i for i, f in enumerate(self.faults) if self._on(f, np.array([t_ns]))[0]}

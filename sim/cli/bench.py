@@ -114,6 +114,7 @@ def _result(cfg: RunConfig, result: RunResult, bare: float, driver: float) -> Be
     stages = {name: timings.stages_s[name] * 1e3 / steps for name in STAGES}
     stages["truth: SUMO step"] = timings.sumo_s * 1e3 / steps
     stages["truth: truth read"] = timings.truth_read_s * 1e3 / steps
+    stages["air, transmit: the fault engine"] = timings.faults_s * 1e3 / steps
     hosts = [{"host": h.host, "decode_ms_per_step": h.decode_s * 1e3 / steps,
               "agents_ms_per_step": h.agents_s * 1e3 / steps,
               "encode_ms_per_step": h.encode_s * 1e3 / steps,

@@ -89,6 +89,7 @@ class RunTimings:
     sumo_s: float  # of the truth stage: SUMO's step
     truth_read_s: float  # ... and the read of its truth
     hosts: list[HostPerf]
+    faults_s: float = 0.0  # of the air and transmit stages: the fault engine's work
 
 
 @dataclass
@@ -348,7 +349,8 @@ class Run:
         if sim is not None and hosts is not None:
             timings = RunTimings(sim.times.seconds(), sim.times.steps, sim.times.vehicle_steps,
                                  sim.times.by_crowd, driver.sumo_ns / 1e9,
-                                 driver.read_ns / 1e9, hosts.perf())
+                                 driver.read_ns / 1e9, hosts.perf(),
+                                 sim.faults.busy_ns / 1e9 if sim.faults is not None else 0.0)
         return RunResult(self.out_dir, self._summary_from_file(), self.out_dir / MCAP_FILE,
                          timings)
 

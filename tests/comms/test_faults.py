@@ -116,6 +116,16 @@ def test_gilbert_elliott_catches_up_new_and_seen_links_as_one_sojourn_at_a_time(
             assert state == _chain_one_by_one(track, int(key), float(latest)), (key, t)
 
 
+def test_the_engine_counts_the_time_it_works() -> None:
+    e = engine({"kind": "iid_loss", "loss": 0.3})
+    assert e.busy_ns == 0
+    e.apply(batch(10_000))
+    after_apply = e.busy_ns
+    assert after_apply > 0
+    e.paused(0, ["itc"], ["rsu"])
+    assert e.busy_ns > after_apply
+
+
 def test_gilbert_elliott_loses_copies_in_bursts_per_link() -> None:
     e = engine({"kind": "gilbert_elliott", "mean_loss": 0.2, "mean_burst_s": 1.0})
     lost = []

@@ -28,6 +28,7 @@ def test_bench_prints_the_figures_as_json(layout: str,
     assert whole * b["steps"] / 1e3 == pytest.approx(b["wall_s"], rel=1e-6)
     truth = stages["truth: SUMO step"] + stages["truth: truth read"]
     assert truth <= stages["truth"] * 1.001  # both within the stage
+    assert stages["air, transmit: the fault engine"] == 0  # no fault profile: no engine
     assert {h["host"] for h in b["hosts"]} == {"itc", "vehicles"}
     assert all(h["agents_ms_per_step"] > 0 for h in b["hosts"])
     if layout == "procs":  # a process of its own reports its CPU time and memory
