@@ -215,9 +215,11 @@ def _add_replay_parser(sub: argparse._SubParsersAction) -> None:
         description="Rebuild an agent (the ITC, or a vehicle's) as its host built it, from "
                     "the log's configuration (changed by --set) and map; step it open loop "
                     "with what the log says it was given (its inbox in the medium's order, "
+                    "in a secured run screened by its host's security as the run made it; "
                     "its own ground truth, its clock, its pauses and restarts); and compare "
-                    "what it sends, commands and logs with what the log recorded, field by "
-                    "field. Says 'identical' or the first divergence and the count of all. "
+                    "what it sends, commands and logs, and the verdicts on its copies, with "
+                    "what the log recorded, field by field. Says 'identical' or the first "
+                    "divergence and the count of all. "
                     "A regression check of a controller against logs of an older version, "
                     "or 'what would it have decided with this parameter' on the same inputs.",
         epilog="exit status: 0 identical, 1 diverged, 2 an error")

@@ -45,7 +45,7 @@ from sim.config import ITC_HOST
 from sim.controllers import VehicleContext, controller_spec
 
 __all__ = ["ITC_HOST", "HostPerf", "HostSpec", "ProcessHosts", "ThreadHosts", "build_host",
-           "perf_path", "secured", "serve"]
+           "host_security", "perf_path", "secured", "serve"]
 
 log = logging.getLogger(__name__)
 
@@ -75,18 +75,29 @@ class HostSpec(msgspec.Struct, frozen=True, kw_only=True):
 def secured(specs: list[HostSpec], config: SecurityConfig, seed: int,
             attacks: tuple[AnyAttack, ...] = ()) -> list[HostSpec]:
     """The hosts' specs with what a secured run gives each host (none when it is off):
-    the ITC's host its road-side unit's credential, a vehicle host the pseudonym CA's,
-    to provision its vehicles at their departure; both the trust anchors and the
-    authority's revocation list (the stolen credentials reported: agents.attacks)."""
+    `host_security` of each one's role."""
     if config.mode == "off" or not specs:
         return specs
-    virtual = controller_spec(specs[0].controller).crossing == "virtual-light"
+    return [msgspec.structs.replace(s, security=host_security(config, seed, s.controller,
+                                                              s.role, attacks))
+            for s in specs]
+
+
+def host_security(config: SecurityConfig, seed: int, controller: str,
+                  role: Literal["itc", "vehicles"], attacks: tuple[AnyAttack, ...] = (),
+                  ) -> HostSecurity | None:
+    """What a secured run gives a host of this role (None when security is off), from
+    the run's configuration and seed alone (so a re-drive makes it again: sim.pipeline.
+    redrive): the ITC's host its road-side unit's credential, a vehicle host the
+    pseudonym CA's, to provision its vehicles at their departure; both the trust anchors
+    and the authority's revocation list (the stolen credentials reported: agents.attacks)."""
+    if config.mode == "off":
+        return None
+    virtual = controller_spec(controller).crossing == "virtual-light"
     authority = Authority(config, seed, virtual_light=virtual)
     revoked = revocations(attacks, attack_key(seed), config.crl_delay_s)
-    return [msgspec.structs.replace(s, security=authority.host(
-        road_side_units=(ITC_ID,) if s.role == "itc" else (), vehicles=s.role == "vehicles",
-        revoked=revoked))
-        for s in specs]
+    return authority.host(road_side_units=(ITC_ID,) if role == "itc" else (),
+                          vehicles=role == "vehicles", revoked=revoked)
 
 
 def build_host(spec: HostSpec) -> AgentHost:

@@ -6,8 +6,12 @@ junction's map; at every step it gets what the log says it was given: the copies
 delivered to it (their content from the frames sent, in the medium's order), its own
 ground truth (as its position fix gave it, under a fault profile's GNSS error), its
 clock (an offset), its pauses and restarts, and the copies it took at their arrival
-within a step (event rounds). What it sends, commands and logs is compared, step by
-step and field by field, with what the log recorded it sending, commanding and logging.
+within a step (event rounds). In a secured run those copies go first through its
+host's security layer, made again from the log's configuration and seed, as the live host
+screened them (comms.security.layer): the agent gets exactly what its host handed it, no
+refused copy, and a beacon whose role claim was refused as the car's beacon it was
+handed over as. What it sends, commands and logs, and the verdicts on its copies, are
+compared, step by step and field by field, with what the log recorded.
 The result is "identical" or the first divergence (step, time, what, field, recorded,
 new) and the count of all.
 """
@@ -27,16 +31,18 @@ from comms.faults import FaultEngine
 from comms.frames import Frame
 from comms.junction_map import JunctionMap
 from comms.medium import REASONS
-from comms.wire import AnyCommand, Spawn, VehicleState
+from comms.security.layer import SecurityLayer
+from comms.wire import AnyCommand, Delivery, Spawn, VehicleState
 from itc.agent import ITC_ID
 from logs import records as rec
 from logs.reader import RunLog, iter_records
 from sim.config import ConfigError, RunConfig, apply_set, build_config
 from sim.controllers import VehicleContext, controller_spec
+from sim.pipeline.hosts import host_security
 from sim.pipeline.roster import misplaced
 
 TOPICS = {"/run/setup", "/map/junction", "/sim/departed", "/sim/ground_truth", "/sim/arrived",
-          "/v2x/tx", "/v2x/delivered", "/cmd", "/agents/log"}
+          "/v2x/tx", "/v2x/delivered", "/v2x/security", "/cmd", "/agents/log"}
 
 
 class RedriveError(ValueError):
@@ -47,7 +53,7 @@ class RedriveError(ValueError):
 class Divergence:
     k: int
     t_s: float
-    what: str  # "frame", "command" or "log"
+    what: str  # "frame", "command", "log" or "verdict"
     index: int  # its place among the agent's outputs of that kind in the step
     field: str  # dotted path; "" for a missing or an extra output
     recorded: Any
@@ -93,6 +99,7 @@ class _Step:
     frames: list[dict[str, Any]] = field(default_factory=list)  # recorded outputs
     commands: list[dict[str, Any]] = field(default_factory=list)
     logs: list[dict[str, Any]] = field(default_factory=list)
+    verdicts: list[dict[str, Any]] = field(default_factory=list)  # its copies its host refused
 
 
 def _builtins(value: Any) -> Any:
@@ -155,6 +162,10 @@ class _LogSteps:
             step.commands += [_builtins(c) for c in record.commands if _commands_for(c, agent)]
         elif isinstance(record, rec.AgentLogs):
             step.logs += [_builtins(e) for e in record.logs if e.agent_id == agent]
+        elif isinstance(record, rec.SecurityVerdicts):
+            step.verdicts += [_verdict(t, s, q, v) for t, s, q, r, v in zip(
+                record.frame_type, record.sender, record.seq, record.receiver, record.verdict,
+                strict=True) if r == agent]
 
     def _delivered(self, step: _Step, record: rec.Delivered) -> None:
         for i, receiver in enumerate(record.receiver):
@@ -170,6 +181,10 @@ class _LogSteps:
         if len(self._sent) > 200_000:  # frames whose copies were all delivered long ago
             horizon = step.t_ns - 60 * 10**9
             self._sent = {k: v for k, v in self._sent.items() if v[0] >= horizon}
+
+
+def _verdict(frame_type: str, sender: str, seq: int, verdict: str) -> dict[str, Any]:
+    return {"frame_type": frame_type, "sender": sender, "seq": seq, "verdict": verdict}
 
 
 def _commands_for(command: AnyCommand, agent: str) -> bool:
@@ -242,6 +257,10 @@ class _Runner:
         self.seen = False
         self.faults = FaultEngine(cfg.faults, cfg.seed, len(REASONS))
         self.station = "rsu" if agent_id == ITC_ID else "car"
+        # Its host's security, as the run made it (None: security off)
+        security = host_security(cfg.security, cfg.seed, cfg.controller,
+                                 "itc" if agent_id == ITC_ID else "vehicles", cfg.attacks)
+        self.security = SecurityLayer(security) if security is not None else None
         self._previous_ns = 0
         if agent_id == ITC_ID:
             self.agent = self._itc(False)
@@ -259,7 +278,10 @@ class _Runner:
             self.station = step.spawn.station_type
             self.seen = True
         if self.agent is None or step.arrived:
-            self.agent = None if step.arrived and self.agent_id != ITC_ID else self.agent
+            if step.arrived and self.agent_id != ITC_ID:
+                self.agent = None
+                if self.security is not None:  # what it took goes, as in its host
+                    self.security.forget(self.agent_id)
             return
         ids, stations = [self.agent_id], [self.station]
         if self.agent_id in self.faults.restarts(previous, step.t_ns, ids, stations):
@@ -273,23 +295,44 @@ class _Runner:
                 if ex[0] or ey[0]:
                     state = misplaced(state, float(ex[0]), float(ey[0]))
             inbox = sorted(step.inbox, key=lambda a: (a[0], a[2].sender_id, a[2].seq))
-            now = [f for at, _, f in inbox if at <= step.t_ns]
-            events = [(at, sent, f) for at, sent, f in inbox if at > step.t_ns]
-            outputs = self.agent.step(StepInput(step.k, step.t_ns + offset, state, tuple(now)))
+            now = [c for c in inbox if c[0] <= step.t_ns]
+            events = [c for c in inbox if c[0] > step.t_ns]
+            outputs = self.agent.step(StepInput(step.k, step.t_ns + offset, state,
+                                                self._handed(now, offset)))
             for rounds in _event_rounds(events, step.t_ns):
+                handed = self._handed(rounds, offset)
+                if not handed:  # its host handed it none of them: it did not run
+                    continue
                 out = self.agent.step(StepInput(step.k, rounds[-1][0] + offset, state,
-                                                tuple(f for _, _, f in rounds), event=True))
+                                                handed, event=True))
                 outputs.frames += out.frames
                 outputs.commands += out.commands
                 outputs.logs += out.logs
         result.steps += 1
         self._compare(step, outputs, result, ignore)
 
+    def _handed(self, copies: list[tuple[int, int, Frame]], offset_ns: int,
+                ) -> tuple[Frame, ...]:
+        """The copies (arrival, sent, frame) of one of its host's ticks that the host
+        handed it: in a secured run, those its security layer hands over, as it does."""
+        if self.security is None:
+            return tuple(f for _, _, f in copies)
+        deliveries = [Delivery(arrival_t_ns=at, to=(0,), frame=f)  # type: ignore[arg-type]
+                      for at, _, f in copies]
+        screened = self.security.screen((self.agent_id,), deliveries,
+                                        {self.agent_id: offset_ns}, {self.agent_id})
+        return tuple(d.frame for d in screened if d.frame is not None)
+
     def _compare(self, step: _Step, out: StepOutput, result: RedriveResult,
                  ignore: frozenset[str]) -> None:
+        verdicts: list[dict[str, Any]] = []
+        if self.security is not None:  # the copies it refused, as the log holds them
+            verdicts = [_verdict(c.frame_type, c.sender, c.seq, c.verdict)
+                        for c in self.security.report().rejected]
         for what, recorded, new in (("frame", step.frames, out.frames),
                                     ("command", step.commands, out.commands),
-                                    ("log", step.logs, out.logs)):
+                                    ("log", step.logs, out.logs),
+                                    ("verdict", _in_order(step.verdicts), _in_order(verdicts))):
             new_b = [_builtins(x) for x in new]
             result.outputs += max(len(recorded), len(new_b))
             for i in range(max(len(recorded), len(new_b))):
@@ -301,6 +344,11 @@ class _Runner:
                     result.divergences += 1
                     if result.first is None:
                         result.first = Divergence(step.k, step.t_ns / 1e9, what, i, path, x, y)
+
+
+def _in_order(verdicts: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """A step's verdicts in one order, whichever order its host's ticks took them in."""
+    return sorted(verdicts, key=lambda v: (v["sender"], v["seq"], v["frame_type"], v["verdict"]))
 
 
 def _event_rounds(events: list[tuple[int, int, Frame]], t_ns: int,

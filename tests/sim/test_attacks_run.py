@@ -5,7 +5,7 @@ against the ground truth, who attacked when, and ghosts that are heard, not refu
 from __future__ import annotations
 
 import math
-from collections import defaultdict
+from collections import Counter, defaultdict
 from collections.abc import Callable
 from pathlib import Path
 
@@ -14,6 +14,7 @@ import pytest
 from comms.frames import Beacon, EvRequest, Reservation
 from logs.packing import PACKED
 from logs.reader import iter_records
+from sim.pipeline.redrive import redrive
 from tests.sim.conftest import CliRun
 
 pytestmark = pytest.mark.slow
@@ -237,6 +238,8 @@ class SignedLog(Log):
 
     def __init__(self, mcap: Path) -> None:
         super().__init__(mcap)
+        self.mcap = mcap
+        self.refused_itc: Counter[str] = Counter()  # the ITC's copies its host refused
         self.relayed: list[tuple[int, str, object]] = []  # (sent at, radio, frame)
         self.refused: dict[tuple[str, int], set[str]] = defaultdict(set)  # verdicts
         for topic, record, _ in iter_records(mcap):
@@ -244,8 +247,10 @@ class SignedLog(Log):
                 self.relayed += list(zip(record.sent_ns, record.radio, record.frames,  # type: ignore[attr-defined]
                                          strict=True))
             elif topic == "/v2x/security":
-                for s, q, v in zip(record.sender, record.seq, record.verdict, strict=True):  # type: ignore[attr-defined]
+                for s, q, r, v in zip(record.sender, record.seq, record.receiver,  # type: ignore[attr-defined]
+                                      record.verdict, strict=True):  # type: ignore[attr-defined]
                     self.refused[(s, q)].add(v)
+                    self.refused_itc[v] += r == "itc"
 
     def attackers(self, kind: str) -> list[str]:
         return sorted({v for v, d in self.attacks if d["kind"] == kind and d["event"] == "start"})
@@ -349,3 +354,17 @@ def test_ev_frames_are_replayed_verbatim_and_refused_by_the_itc(
         assert t >= t0 + NS  # 1 s later at the earliest
     assert summary["replayed_delivered"] > 0
     assert summary["replayed_accepted_itc"] == 0  # the ITC took each original first
+
+
+def test_the_itc_redrives_on_what_its_host_handed_it(signed: tuple[SignedLog, dict]) -> None:
+    """Re-driven from the log, the ITC gets what its host's security handed it in the run,
+    not every copy delivered: no refused copy (a replayed EV claim, a fake EV's request, a
+    revoked thief's frames), and a fake EV's beacons as the car's beacons they were handed
+    over as. So what it decided (its Reservations, commands and logs) is the run's, and so
+    are the verdicts on its copies."""
+    run, _ = signed
+    refusals = {"role_refused", "no_permission", "replay", "revoked", "stale", "wrong_sender"}
+    assert refusals <= (+run.refused_itc).keys()
+    result = redrive(run.mcap, "itc")
+    assert result.identical, result.first
+    assert result.outputs > run.refused_itc.total()  # the verdicts were compared too
