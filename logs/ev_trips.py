@@ -2,8 +2,10 @@
 
 The summary gives the EVs' mean wait and time loss; this says, EV by EV, when it came
 (and how long it had waited to enter the network: SUMO's depart delay), on which
-approach lane, when it crossed the stop line, how often and how long it halted, and
-where its time loss (SUMO's, docs/metrics.md) was lost:
+approach lane, when it crossed the stop line, how often and how long it halted, its
+slowest speed on the approach (a crawl just above the halt speed is no halt and no wait,
+yet it is as slow: at 0.19 m/s an EV waits 0 s), and where its time loss (SUMO's,
+docs/metrics.md) was lost:
 
 - beyond_zone: on the approach, farther from the stop line than the control zone;
 - zone: on the approach, within the zone (where the ITC plans it);
@@ -37,6 +39,7 @@ class EvTrip:
     crossed_s: float | None = None  # when it crossed the stop line
     wait_s: float = 0.0  # time at < 0.1 m/s, as the summary counts it
     halts: int = 0  # separate halts (a wait that ends when it moves again)
+    slowest_mps: float | None = None  # its lowest speed on its approach (None: never on one)
     time_loss_s: float | None = None  # None: the log has no time loss (older logs)
     loss_by_place_s: dict[str, float] = field(default_factory=lambda: dict.fromkeys(PLACES, 0.0))
     _halted: bool = False
@@ -81,6 +84,10 @@ class EvTrips:
             if dist >= 0:
                 trip._on_approach = True
                 trip.lane_id = trip.lane_id or lane
+                if trip.crossed_s is None:
+                    speed = rec.speed_mps[i]
+                    trip.slowest_mps = (speed if trip.slowest_mps is None
+                                        else min(trip.slowest_mps, speed))
                 place = "beyond_zone" if dist > zone else "zone"
             else:
                 if trip._on_approach and trip.crossed_s is None:
@@ -110,4 +117,5 @@ def trip_dict(trip: EvTrip) -> dict[str, object]:
             "depart_delay_s": trip.depart_delay_s,
             "lane_id": trip.lane_id, "crossed_s": trip.crossed_s,
             "wait_s": round(trip.wait_s, 3), "halts": trip.halts,
+            "slowest_mps": trip.slowest_mps,
             "time_loss_s": trip.time_loss_s, "time_loss_by_place_s": split if known else None}

@@ -638,7 +638,7 @@ def ev_table(trips: list[EvTrip]) -> str:
     if not trips:
         return "no EV in this run"
     head = ["EV", "departed s", "enter delay s", "lane", "crossed s", "halts", "wait s",
-            "time loss s",
+            "slowest m/s", "time loss s",
             *(f"{p.replace('_', ' ')} s" for p in PLACES)]
     rows = [head]
     for t in trips:
@@ -649,7 +649,8 @@ def ev_table(trips: list[EvTrip]) -> str:
             continue
         rows.append([t.vehicle_id, f"{t.departed_s:.1f}", _fmt(t.depart_delay_s),
                      t.lane_id or "-",
-                     _fmt(t.crossed_s), str(t.halts), _fmt(t.wait_s), _fmt(t.time_loss_s),
+                     _fmt(t.crossed_s), str(t.halts), _fmt(t.wait_s), _fmt(t.slowest_mps),
+                     _fmt(t.time_loss_s),
                      *(_fmt(split.get(p)) for p in PLACES)])
     widths = [max(len(row[i]) for row in rows) for i in range(len(head))]
     return "\n".join("  ".join(c.rjust(w) for c, w in zip(row, widths, strict=True))

@@ -29,7 +29,8 @@ EV_STEPS = [
 ]
 
 
-def _records(with_loss: bool = True) -> list[tuple[str, msgspec.Struct, int]]:
+def _records(with_loss: bool = True, steps: list[tuple[str, float, float, float]] = EV_STEPS,
+             ) -> list[tuple[str, msgspec.Struct, int]]:
     out: list[tuple[str, msgspec.Struct, int]] = [("/run/setup", rec.RunSetup(
         run_name="t", controller="vtl-ev", seed=1, step_ns=STEP_NS, segments_s=(10.0,),
         segments_pcu_per_lane_h=(400.0,), zone_radius_m=200.0, inbound_lanes=8,
@@ -37,7 +38,7 @@ def _records(with_loss: bool = True) -> list[tuple[str, msgspec.Struct, int]]:
     out.append(("/sim/departed", rec.Departed(vehicles=[
         factories.spawn("c1"), factories.spawn("e1", station="ev")],
         depart_delay_s=[0.0, 12.5] if with_loss else []), STEP_NS))
-    for k, (lane, dist, speed, loss) in enumerate(EV_STEPS, start=1):
+    for k, (lane, dist, speed, loss) in enumerate(steps, start=1):
         out.append(("/sim/ground_truth", rec.GroundTruth(
             k=k, ids=["c1", "e1"], x_m=[0.0, 3.0], y_m=[9.0, 90.0], speed_mps=[0.0, speed],
             accel_mps2=[0.0, 0.0], heading_deg=[180.0, 180.0], lane_id=["N_in_0", lane],
@@ -46,9 +47,10 @@ def _records(with_loss: bool = True) -> list[tuple[str, msgspec.Struct, int]]:
     return out
 
 
-def _trips(with_loss: bool = True) -> EvTrips:
+def _trips(with_loss: bool = True,
+           steps: list[tuple[str, float, float, float]] = EV_STEPS) -> EvTrips:
     trips = EvTrips()
-    for topic, record, t in _records(with_loss):
+    for topic, record, t in _records(with_loss, steps):
         trips(topic, record, t)
     return trips
 
@@ -60,6 +62,7 @@ def test_an_evs_time_loss_is_split_by_where_it_was_lost() -> None:
     assert trip.depart_delay_s == 12.5  # its own, not the car's
     assert trip.crossed_s == pytest.approx(0.6)  # the first step off the approach
     assert trip.halts == 2 and trip.wait_s == pytest.approx(0.3)
+    assert trip.slowest_mps == 0.0
     assert trip.time_loss_s == pytest.approx(1.0)
     split = trip.loss_by_place_s
     assert split["beyond_zone"] == pytest.approx(0.3)
@@ -67,6 +70,18 @@ def test_an_evs_time_loss_is_split_by_where_it_was_lost() -> None:
     assert split["junction"] == pytest.approx(0.05)
     assert split["elsewhere"] == pytest.approx(0.05)
     assert sum(split.values()) == pytest.approx(trip.time_loss_s)
+
+
+def test_a_crawl_is_no_halt_and_its_slowest_speed_says_how_near_it_came() -> None:
+    """Just above the halt speed (0.1 m/s) an EV neither halts nor waits; its slowest
+    speed on the approach says it was as good as stopped. The junction's speeds after
+    the line do not count."""
+    crawl = [(lane, dist, 0.15 if speed == 0.0 else speed, loss)
+             for lane, dist, speed, loss in EV_STEPS]
+    crawl[-1] = ("S_out_1", -1.0, 0.12, 1.0)  # slower after the junction: not its approach
+    (trip,) = _trips(steps=crawl).trips()
+    assert trip.halts == 0 and trip.wait_s == 0.0
+    assert trip.slowest_mps == pytest.approx(0.15)
 
 
 def test_a_log_without_time_loss_still_gives_halts_and_waits() -> None:
@@ -88,6 +103,7 @@ def test_vtl_replay_evs_prints_each_ev(tmp_path: Path,
     assert main(["replay", "evs", "--json", str(path)]) == 0
     (trip,) = json.loads(capsys.readouterr().out)
     assert trip["halts"] == 2 and trip["time_loss_by_place_s"]["zone"] == 0.6
+    assert trip["slowest_mps"] == 0.0 and table[0].split()[12:14] == ["slowest", "m/s"]
     assert trip["depart_delay_s"] == 12.5 and table[1].split()[2] == "12.50"
 
 
