@@ -83,10 +83,11 @@ class ItcConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     # this and is not re-planned for it (still within the tolerance, or unable to stop)
     # has its platoon's block grown to cover its real arrival (its late report, or its
     # beacon's state). Measured (`vtl replay arrivals`, short seed 1): 99 % of crossings
-    # within 0.13 s of their time. 0.2 s (two steps) serves more, on a perfect channel and
-    # now at 20 % loss too, but its waits were longer on the one seed measured
-    # (docs/vtl-ev.md): the default stays the tolerance until seeds 1-8 say which.
-    window_late_s: NonNegative = 0.5
+    # within 0.13 s of their time, the latest 0.21 s with 0.3 s (0.44 s with 0.5 s).
+    # 0.3 s: on `short` seeds 1-2, clean and at 20 % loss, it serves no less than 0.5 s
+    # (more on three of the four), and the EVs of the 1000 pcu/lane/h peak still do not
+    # halt; 0.2 s serves a little more but one of those EVs halts (docs/vtl-ev.md).
+    window_late_s: NonNegative = 0.3
     # The fleet's limits (the lowest acceleration, the hardest braking, the top speed) are
     # not set here: the ITC is told them from the vehicle types (kinematics.fleet_limits),
     # and caps the speed by the approaches' limits. A turn's internal lanes are slower

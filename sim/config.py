@@ -275,8 +275,9 @@ class RunConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
         if not self.itc.detection.on:
             data["itc"].pop("detection")  # nor those without misbehaviour detection
         if self.itc.window_late_s == self.itc.late_tolerance_s or self.controller != "vtl-ev":
-            # nor those whose windows budget the tolerance, nor the other controllers' (it
-            # changes vtl-ev's runs only)
+            # nor those whose windows budget the tolerance (0.5 s, the default before 0.3 s:
+            # vtl-ev's runs of then keep their names with it set), nor the other
+            # controllers' (it changes vtl-ev's runs only)
             data["itc"].pop("window_late_s")
         if self.controller != "vtl-pic":  # it changes vtl-pic's runs only: the others'
             data["agents"]["vtl_pic"].pop("election_hold_s")  # keep their names

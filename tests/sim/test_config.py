@@ -36,8 +36,13 @@ def test_runs_named_before_a_field_was_added_keep_their_names() -> None:
     """Names of runs made by older code (e4e84f49 and 5c38df94 predate detection, the
     attackers, security, the bus options, window_late_s and vtl-pic's election hold):
     a sweep run again skips them. A field added with a default that keeps what runs did
-    must leave the digest as it was; one that changes them (vtl-pic's hold) renames them."""
+    must leave the digest as it was; one that changes them (vtl-pic's hold) renames them.
+    vtl-ev's default changed on purpose (itc.window_late_s 0.5 -> 0.3 s, which changes
+    its results): its runs are named anew, ff84e891; those made before keep their name
+    with the old value set."""
     assert resolve_config(sets=["controller=vtl-ev"]).run_name() == (
+        "vtl-ev-short-s1-inproc-ff84e891")
+    assert resolve_config(sets=["controller=vtl-ev", "itc.window_late_s=0.5"]).run_name() == (
         "vtl-ev-short-s1-inproc-e4e84f49")
     assert resolve_config().run_name() == "fixed-short-s1-inproc-5c38df94"
     pic = resolve_config(sets=["controller=vtl-pic"])
@@ -149,13 +154,16 @@ def test_the_bus_options_do_not_name_the_run() -> None:
 
 
 def test_a_window_budget_at_the_tolerance_leaves_the_run_name_alone() -> None:
-    """vtl-ev's runs with the windows budgeting the tolerance (0.5 s, the default) keep the
-    names they had; a tighter budget (0.2 s, two steps) names vtl-ev's runs anew, and no
+    """vtl-ev's runs with the windows budgeting the tolerance (0.5 s, the default before
+    0.3 s) keep the names they had; any other budget names vtl-ev's runs anew, and no
     other controller's (it changes nothing there)."""
     default = resolve_config(sets=['controller="vtl-ev"'])
-    same = resolve_config(sets=['controller="vtl-ev"', "itc.window_late_s=0.5"])
+    same = resolve_config(sets=['controller="vtl-ev"', "itc.window_late_s=0.3"])
+    at_tolerance = resolve_config(sets=['controller="vtl-ev"', "itc.window_late_s=0.5"])
     tight = resolve_config(sets=['controller="vtl-ev"', "itc.window_late_s=0.2"])
+    assert default.itc.window_late_s == 0.3
     assert same.digest() == default.digest() != tight.digest()
+    assert at_tolerance.digest() not in (default.digest(), tight.digest())
     for controller in ("fixed", "actuated", "etlsa", "vtl-pic"):
         plain = resolve_config(sets=[f'controller="{controller}"'])
         at_two_steps = resolve_config(sets=[f'controller="{controller}"',
