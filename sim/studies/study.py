@@ -195,6 +195,54 @@ ATTACK_COLUMNS = (
 OUTCOME_COLUMNS = ("spoofed_ev_accepted", "replayed_accepted", "forged_rsu_accepted")
 
 
+def case_table(runs: pd.DataFrame) -> pd.DataFrame:
+    """Per case (in the study's order) and controller: the seeds; collisions and
+    fail-safe stops summed over the seeds; the smallest post-encroachment time; the mean
+    hard brakes, throughput (and its share of the clean runs' on the same seeds), EV wait
+    and non-EV total delay."""
+    rows = []
+    clean = runs[runs["case_family"] == CLEAN]
+    for (case, controller), cell in runs.groupby(["case", "controller"], sort=False):
+        seeds = sorted(int(x) for x in cell["seed"].dropna().unique())
+        base = clean[(clean["controller"] == controller) & clean["seed"].isin(seeds)]
+        throughput = _mean_of(cell, "throughput_pcu_ln_h")
+        ref = _mean_of(base, "throughput_pcu_ln_h")
+
+        def total(column: str, cell: pd.DataFrame = cell) -> float:
+            return float(cell[column].fillna(0).sum()) if column in cell.columns else math.nan
+
+        rows.append({
+            "case": case, "controller": controller, "seeds": seeds_text(seeds),
+            "collisions": total("collisions"), "failsafe_stops": total("failsafe_stops"),
+            "min_pet_s": (float(cell["min_pet_s"].min()) if "min_pet_s" in cell.columns
+                          and cell["min_pet_s"].notna().any() else math.nan),
+            "hard_brakes": _mean_of(cell, "hard_brakes"),
+            "throughput_pcu_ln_h": throughput,
+            "of_clean": throughput / ref if ref and not math.isnan(ref) else math.nan,
+            "mean_wait_s_ev": _mean_of(cell, "mean_wait_s_ev"),
+            "mean_total_delay_s_nonev": _mean_of(cell, "mean_total_delay_s_nonev"),
+        })
+    return pd.DataFrame(rows)
+
+
+def cases_markdown(table: pd.DataFrame) -> str:
+    head = ["case", "controller", "seeds", "collisions", "fail-safe stops",
+            "smallest PET (s)", "hard brakes", "throughput (pcu/lane/h)", "of clean",
+            "EV wait (s)", "non-EV total delay (s)"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+
+    def num(value: float, form: str) -> str:
+        return "-" if math.isnan(value) else format(value, form)
+
+    for r in table.itertuples(index=False):
+        lines.append("| " + " | ".join([
+            str(r.case), str(r.controller), r.seeds, num(r.collisions, ".0f"),
+            num(r.failsafe_stops, ".0f"), num(r.min_pet_s, ".3f"), num(r.hard_brakes, ".0f"),
+            num(r.throughput_pcu_ln_h, ".1f"), num(r.of_clean, ".0%"),
+            num(r.mean_wait_s_ev, ".2f"), num(r.mean_total_delay_s_nonev, ".1f")]) + " |")
+    return "\n".join(lines)
+
+
 def by_mode(runs: pd.DataFrame) -> pd.DataFrame:
     """The runs with each controller named with the modes the study sweeps (a mode that
     does not vary is left out): "vtl-ev (security.mode=signed)"."""
@@ -280,6 +328,14 @@ def study_report(runs: pd.DataFrame, out_dir: Path) -> tuple[list[Path], list[st
             "post-encroachment time over the family's runs and the most fail-safe stops "
             "in one of them (docs/metrics.md); the seeds each controller was run on.", "",
             breaks_markdown(breaks), ""]
+    if "case" in runs.columns and not any(c in runs.columns for c in OUTCOME_COLUMNS):
+        text += ["## Each case", "",
+                 "Per case and controller: collisions and fail-safe stops summed over the "
+                 "seeds, the smallest post-encroachment time of any of them, and the means "
+                 "over the seeds of the hard brakes, the throughput (with its share of the "
+                 "clean runs' on the same seeds), the EVs' wait and the non-EVs' total delay "
+                 "(docs/metrics.md).", "",
+                 cases_markdown(case_table(runs)), ""]
     if any(c in runs.columns for c in OUTCOME_COLUMNS):
         text += ["## What each attack does", "",
                  "Per attack (docs/attacks.md) and controller: the mean over seeds of each "

@@ -12,6 +12,8 @@ import pytest
 from sim.studies.study import (
     STUDY_METRICS,
     breaks_markdown,
+    case_table,
+    cases_markdown,
     family_table,
     plot_against,
     seeds_text,
@@ -24,12 +26,13 @@ def _runs() -> pd.DataFrame:
     rows = []
     for seed in (1, 2, 3):
         for controller, breaks_at in (("solid", None), ("fragile", 0.3)):
-            rows.append(dict(controller=controller, seed=seed, case_family="clean",
+            rows.append(dict(controller=controller, seed=seed, case="clean", case_family="clean",
                              case_intensity=0.0, throughput_pcu_ln_h=500.0, collisions=0,
                              min_pet_s=2.0, failsafe_stops=0))
             for loss in (0.1, 0.3, 0.5):
                 bad = breaks_at is not None and loss >= breaks_at
-                rows.append(dict(controller=controller, seed=seed, case_family="loss",
+                rows.append(dict(controller=controller, seed=seed, case=f"loss {loss}",
+                                 case_family="loss",
                                  case_intensity=loss,
                                  throughput_pcu_ln_h=500.0 - (300 if bad else 10 * loss),
                                  collisions=1 if bad and seed == 2 else 0,
@@ -63,6 +66,24 @@ def test_the_breaks_table_says_which_seeds_each_controller_had() -> None:
     assert rows["solid"][2] == "1-3" and rows["fragile"][2] == "1"
     assert rows["fragile"][4] == "never"  # seed 2's collision is not in seed 1's runs
     assert seeds_text([1, 3]) == "1, 3" and seeds_text([2, 3]) == "2, 3"
+
+
+def test_each_case_sums_safety_over_seeds_against_the_clean_runs_of_the_same_seeds() -> None:
+    runs = _runs()
+    runs.loc[(runs["controller"] == "solid") & (runs["case"] == "clean") & (runs["seed"] == 3),
+             "throughput_pcu_ln_h"] = 200.0  # seed 3's clean run served less
+    runs = runs[(runs["controller"] == "fragile") | (runs["seed"] != 3) | (runs["case"] == "clean")]
+    table = case_table(runs).set_index(["case", "controller"])
+    assert list(table.index.get_level_values(0).unique()) == [
+        "clean", "loss 0.1", "loss 0.3", "loss 0.5"]  # the study's order
+    fragile = table.loc[("loss 0.3", "fragile")]
+    assert fragile["seeds"] == "1-3" and fragile["collisions"] == 1  # seed 2's
+    assert fragile["failsafe_stops"] == 60 and fragile["min_pet_s"] == 0.5
+    assert fragile["of_clean"] == pytest.approx(0.4)
+    solid = table.loc[("loss 0.1", "solid")]  # seeds 1-2 only: against their clean runs
+    assert solid["seeds"] == "1, 2" and solid["of_clean"] == pytest.approx(499 / 500)
+    text = cases_markdown(case_table(runs))
+    assert "| loss 0.3 | fragile | 1-3 | 1 | 60 | 0.500 | - | 200.0 | 40% |" in text
 
 
 def test_a_metric_is_drawn_against_the_intensity(tmp_path: Path) -> None:
