@@ -24,7 +24,7 @@ lint: $(STAMP)
 # Two pytest-xdist workers, a test file to a worker (tests/conftest.py's groups), in the
 # order collected: the readers of the background sweep of `short` runs last.
 test: lint
-	$(BIN)/pytest -n 2 --dist loadgroup --no-loadscope-reorder
+	$(BIN)/pytest -n 2 --dist loadgroup --no-loadscope-reorder --durations=15
 
 bench: $(STAMP)
 	$(BIN)/vtl bench

@@ -10,9 +10,13 @@ from sim.cli import main
 
 # vtl-ev on the smoke ramp, with a tenth of the vehicles EVs and most reservations lost,
 # so that the log has EVs, platoons, dropped copies and fail-safe stops.
+# A run whose vehicles miss most of their slots and fail safe: with the windows' late
+# budget at 0.5 s (its default until 2026-12-18; at 0.3 this run has no fail-safe stop,
+# and 90 % of the reservations must be lost for a few).
 VTL_EV_LOSSY = ("--profile", "smoke", "--controller", "vtl-ev", "--seed", "1",
                 "--set", "demand.ev_share=0.1",
-                "--set", "channel.frames.Reservation.loss=0.7")
+                "--set", "channel.frames.Reservation.loss=0.7",
+                "--set", "itc.window_late_s=0.5")
 
 
 @pytest.fixture(scope="session")
