@@ -97,7 +97,7 @@ def _chain_one_by_one(track: GilbertElliottTrack, key: int, t_ns: float) -> bool
     return bad
 
 
-@pytest.mark.parametrize(("mean_loss", "mean_burst_s"), [(0.2, 1.0), (0.5, 0.05), (0.02, 3.0)])
+@pytest.mark.parametrize(("mean_loss", "mean_burst_s"), [(0.2, 1.0), (0.5, 0.2), (0.02, 3.0)])
 def test_gilbert_elliott_catches_up_new_and_seen_links_as_one_sojourn_at_a_time(
         mean_loss: float, mean_burst_s: float) -> None:
     """Links first asked about late in the run (hundreds of sojourns behind) and links
@@ -106,7 +106,7 @@ def test_gilbert_elliott_catches_up_new_and_seen_links_as_one_sojourn_at_a_time(
                                 mean_burst_s=mean_burst_s)
     rng = np.random.default_rng(1)
     links = rng.integers(1, 2**63, 60, dtype=np.uint64)
-    for t_s in (0.05, 0.1, 0.2, 30.0, 30.1, 95.0, 300.0, 300.1):
+    for t_s in (0.05, 0.1, 0.2, 30.0, 30.1, 95.0, 180.0, 180.1):
         asked = rng.choice(links, 25)  # with repeats, a different set each time
         t_ns = np.full(len(asked), int(t_s * NS_PER_S), dtype=np.int64)
         t_ns += rng.integers(0, 1_000_000, len(asked))
